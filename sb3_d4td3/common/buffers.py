@@ -1,0 +1,265 @@
+"""N-step prioritized replay: SB3's ``NStepReplayBuffer`` with proportional prioritization (Schaul et al., 2016).
+
+Every stored transition (row ``pos`` of env ``e``) is one slot of a sum tree and a min tree, flat index
+``pos * n_envs + e``. A slot's leaf holds ``p ** alpha``; new slots get the largest priority seen so far.
+``sample`` draws slots with probability ``P(i) = p_i ** alpha / sum_k p_k ** alpha`` (stratified: the batch
+splits the total mass into equal segments, one draw per segment), builds n-step transitions exactly as SB3's
+``NStepReplayBuffer`` does, and returns importance weights ``w_i = (N * P(i)) ** -beta / max_j w_j``.
+All randomness comes from NumPy's global RNG, which SB3's ``set_random_seed`` seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_d4td3.common.segment_tree import MinSegmentTree, SumSegmentTree, last_occurrences
+
+
+class PrioritizedReplayBufferSamples(NamedTuple):
+    """SB3's ``ReplayBufferSamples`` fields (same order), plus ``weights`` and ``indices``."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor
+    weights: th.Tensor  # importance-sampling weights, float32, shape (batch, 1), max over the buffer = 1
+    indices: np.ndarray  # flat slot indices (int64, shape (batch,)) to pass back to ``update_priorities``
+
+
+def _check_number(name: str, value: Any, low: float, high: float, low_open: bool = False) -> float:
+    interval = f"{'(' if low_open else '['}{low}, {high}]"
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if ok:
+        value = float(value)
+        ok = math.isfinite(value) and (low < value if low_open else low <= value) and value <= high
+    if not ok:
+        raise ValueError(f"{name} must be in {interval}, got {value!r}")
+    return value
+
+
+def _check_int(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+class NStepPrioritizedReplayBuffer(NStepReplayBuffer):
+    """N-step replay buffer with proportional prioritized sampling and importance weights.
+
+    With ``n_steps=1`` it is plain prioritized replay; with ``alpha=0`` it samples uniformly (weights all 1).
+    Pass ``gamma`` equal to the algorithm's discount (SB3 only sets it for its own ``NStepReplayBuffer``).
+    Save/load (``model.save_replay_buffer``) pickles the object: priorities, max priority and beta included.
+
+    :param buffer_size: total number of transitions kept, over all envs (SB3 keeps ``buffer_size // n_envs`` rows)
+    :param observation_space: observation space (not ``Dict``)
+    :param action_space: action space
+    :param device: PyTorch device of the sampled tensors
+    :param n_envs: number of parallel environments (one row of ``n_envs`` slots per ``add``)
+    :param optimize_memory_usage: must be False (not supported by SB3's n-step buffer); True raises ValueError
+    :param handle_timeout_termination: treat time-limit truncations as non-terminal (SB3's semantics)
+    :param n_steps: number of rewards summed per transition (>= 1)
+    :param gamma: discount factor used for the n-step sums and the returned ``discounts``, in [0, 1]
+    :param alpha: prioritization exponent in [0, 1] (0: uniform)
+    :param beta0: initial importance-sampling exponent in (0, 1]; see :meth:`update_beta`
+    :param eps: smallest stored priority (> 0): priorities below it are raised to it, so every slot stays sampleable
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 5,
+        gamma: float = 0.99,
+        alpha: float = 0.6,
+        beta0: float = 0.4,
+        eps: float = 1e-6,
+    ) -> None:
+        buffer_size = _check_int("buffer_size", buffer_size, 1)
+        n_envs = _check_int("n_envs", n_envs, 1)
+        n_steps = _check_int("n_steps", n_steps, 1)
+        gamma = _check_number("gamma", gamma, 0.0, 1.0)
+        self.alpha = _check_number("alpha", alpha, 0.0, 1.0)
+        self.beta0 = _check_number("beta0", beta0, 0.0, 1.0, low_open=True)
+        self.eps = _check_number("eps", eps, 0.0, math.inf, low_open=True)
+        if optimize_memory_usage:
+            raise ValueError("optimize_memory_usage must be False: n-step prioritized replay needs next_observations")
+        if isinstance(observation_space, spaces.Dict):
+            raise ValueError("observation_space must not be a Dict space (SB3's n-step buffer does not support it)")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=False,
+            handle_timeout_termination=handle_timeout_termination,
+            n_steps=n_steps,
+            gamma=gamma,
+        )
+        self.beta = self.beta0
+        self.max_priority = 1.0  # largest priority seen so far (before the alpha power)
+        n_slots = self.buffer_size * self.n_envs
+        self.sum_tree = SumSegmentTree(n_slots)
+        self.min_tree = MinSegmentTree(n_slots)
+
+    def n_valid_slots(self) -> int:
+        """Number of stored transitions over all envs (slots ``0 .. n - 1`` are filled)."""
+        return self.size() * self.n_envs
+
+    def update_beta(self, progress: float) -> None:
+        """Anneal beta linearly: ``beta = beta0 + (1 - beta0) * progress``.
+
+        :param progress: fraction of training done; finite values outside [0, 1] are clipped (SB3's progress can
+            overshoot by a few steps with several envs)
+        """
+        progress = float(progress)
+        if not math.isfinite(progress):
+            raise ValueError(f"progress must be a finite number in [0, 1], got {progress!r}")
+        self.beta = self.beta0 + (1.0 - self.beta0) * min(max(progress, 0.0), 1.0)
+
+    def reset(self) -> None:
+        """Empty the buffer and forget all priorities (beta is kept)."""
+        super().reset()
+        self.sum_tree.reset()
+        self.min_tree.reset()
+        self.max_priority = 1.0
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store one transition per env (as SB3's ``ReplayBuffer.add``) with the largest priority seen so far."""
+        start = self.pos * self.n_envs
+        super().add(obs, next_obs, action, reward, done, infos)
+        leaf = np.full(self.n_envs, self.max_priority**self.alpha)
+        self.sum_tree.update_range(start, leaf)
+        self.min_tree.update_range(start, leaf)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
+        """Draw ``batch_size`` transitions (with replacement) in proportion to their priority.
+
+        :param batch_size: number of transitions (>= 1)
+        :param env: optional ``VecNormalize`` to normalize observations and rewards
+        :return: n-step samples with importance weights and slot indices
+        """
+        batch_size = _check_int("batch_size", batch_size, 1)
+        n_valid = self.n_valid_slots()
+        if n_valid == 0:
+            raise ValueError("cannot sample from an empty buffer: add transitions first")
+        # Stratified: one uniform draw in each of batch_size equal segments of the total mass.
+        segment = self.sum_tree.total() / batch_size
+        mass = (np.arange(batch_size) + np.random.random(batch_size)) * segment
+        slots = self.sum_tree.find_prefixsum_idx(mass)
+        np.minimum(slots, n_valid - 1, out=slots)  # rounding at the very top can reach the empty tail
+        rows, env_indices = np.divmod(slots, self.n_envs)
+        samples = self._get_samples(rows, env=env, env_indices=env_indices)
+        # w_i / max_j w_j = (N P(i))^-beta / (N min_j P(j))^-beta = (leaf_i / min_leaf)^-beta
+        weights = (self.sum_tree[slots] / self.min_tree.min()) ** -self.beta
+        return PrioritizedReplayBufferSamples(
+            *samples,
+            weights=th.as_tensor(weights.astype(np.float32).reshape(-1, 1), device=self.device),
+            indices=slots,
+        )
+
+    def update_priorities(self, indices: np.ndarray, priorities: np.ndarray | th.Tensor) -> None:
+        """Set the priorities of sampled slots (typically ``|TD error| + small epsilon``).
+
+        :param indices: flat slot indices, as returned in ``sample(...).indices``; repeats: the last one wins
+        :param priorities: one finite value >= 0 per index, shape (batch,) or (batch, 1); NumPy or torch
+        """
+        if isinstance(priorities, th.Tensor):
+            priorities = priorities.detach().cpu().numpy()
+        indices = np.asarray(indices)
+        if indices.ndim != 1 or not (indices.dtype.kind in "iu" or indices.size == 0):
+            raise ValueError(f"indices must be a 1-D integer array, got dtype {indices.dtype} shape {indices.shape}")
+        priorities = np.asarray(priorities, dtype=np.float64)
+        if priorities.ndim == 2 and priorities.shape[1] == 1:
+            priorities = priorities[:, 0]
+        if priorities.shape != indices.shape:
+            raise ValueError(
+                f"priorities must have shape ({indices.size},) or ({indices.size}, 1) to match indices, got {priorities.shape}"
+            )
+        if indices.size == 0:
+            return
+        if not np.isfinite(priorities).all() or priorities.min() < 0:
+            raise ValueError("priorities must be finite and >= 0 (no NaN, no inf, no negative values)")
+        n_valid = self.n_valid_slots()
+        if indices.min() < 0 or indices.max() >= n_valid:
+            raise ValueError(
+                f"indices must be stored slots in [0, {n_valid}), got values in [{indices.min()}, {indices.max()}]"
+            )
+        keep = last_occurrences(indices)
+        indices, priorities = indices[keep], np.maximum(priorities[keep], self.eps)
+        self.max_priority = max(self.max_priority, float(priorities.max()))
+        leaves = priorities**self.alpha
+        self.sum_tree.update(indices, leaves, unique=True)
+        self.min_tree.update(indices, leaves, unique=True)
+
+    def _get_samples(
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None, env_indices: np.ndarray | None = None
+    ) -> ReplayBufferSamples:
+        """N-step transitions starting at rows ``batch_inds`` of envs ``env_indices`` (random envs if None).
+
+        Same result as SB3's ``NStepReplayBuffer._get_samples`` for the same rows and envs. A window stops at
+        the first done or timeout, or at the newest row ``pos - 1`` (SB3 marks that row as a temporary timeout;
+        here it is a stop condition, so the stored timeouts are never modified).
+
+        :param batch_inds: row indices
+        :param env: optional ``VecNormalize``
+        :param env_indices: env index of each sample
+        :return: SB3's ``ReplayBufferSamples`` with ``discounts`` = gamma ** (steps used)
+        """
+        batch_inds = np.asarray(batch_inds, dtype=np.int64)
+        if env_indices is None:
+            env_indices = np.random.randint(0, self.n_envs, size=batch_inds.shape)
+        steps = np.arange(self.n_steps)
+        window = (batch_inds[:, None] + steps) % self.buffer_size  # rows of each window, (batch, n_steps)
+        window_slots = window * self.n_envs + env_indices[:, None]
+        dones = self.dones.reshape(-1).take(window_slots)
+        timeouts = self.timeouts.reshape(-1).take(window_slots)
+        stops = (dones != 0) | (timeouts != 0) | (window == (self.pos - 1) % self.buffer_size)
+        # Steps used: up to and including the first stop, all n_steps if none.
+        n_used = np.where(stops.any(axis=1), stops.argmax(axis=1) + 1, self.n_steps)
+        mask = steps < n_used[:, None]
+        rewards = self._normalize_reward(self.rewards.reshape(-1).take(window_slots), env)
+        # R = sum_{k < n_used} gamma^k r_{t+k}, in float32 as SB3 does
+        n_step_returns = (rewards * self.gamma ** steps.astype(np.float32) * mask).sum(axis=1, keepdims=True)
+        discounts = self.gamma ** n_used[:, None].astype(np.float32)  # bootstrap discount gamma^(steps used)
+        first = batch_inds * self.n_envs + env_indices
+        last = ((batch_inds + n_used - 1) % self.buffer_size) * self.n_envs + env_indices
+        final_dones = self.dones.reshape(-1).take(last) * (1.0 - self.timeouts.reshape(-1).take(last))
+        flat_obs = self.observations.reshape(-1, *self.obs_shape)
+        flat_next_obs = self.next_observations.reshape(-1, *self.obs_shape)
+        as_tensor = self._as_tensor
+        return ReplayBufferSamples(
+            observations=as_tensor(self._normalize_obs(flat_obs.take(first, axis=0), env)),
+            actions=as_tensor(self.actions.reshape(-1, self.action_dim).take(first, axis=0)),
+            next_observations=as_tensor(self._normalize_obs(flat_next_obs.take(last, axis=0), env)),
+            dones=as_tensor(final_dones[:, None]),
+            rewards=as_tensor(n_step_returns),
+            discounts=as_tensor(discounts),
+        )
+
+    def _as_tensor(self, array: np.ndarray) -> th.Tensor:
+        # The arrays are fresh copies (take, arithmetic), so sharing their memory is safe and saves a copy.
+        return th.as_tensor(array, device=self.device)
