@@ -1,0 +1,179 @@
+"""The target velocity field of the NeurIPS 2019 Learn to Move task, vectorised with NumPy.
+
+Global frame: x forward, y left (MuJoCo's horizontal plane; the original's (x, -z)). A field is an
+81 x 81 map at 0.5 m spacing centred on the agent where the current sink was created, read bilinearly
+(edge value outside). Each vector points toward the sink ``p`` with magnitude, for ``d = |x - p|`` and
+``d_sink = |p - agent|`` at creation:
+
+- ``d > d_sink + 1``: 1.8 m/s;
+- ``1 < d <= d_sink + 1``: ``1.3 + 0.5 sin(phi0 + 2 pi d / d_sink)``;
+- ``d <= 1``: ``d (1.3 + 0.5 sin(phi0 + 2 pi / d_sink))``.
+
+Difficulty 0 is the constant field (1.4, 0). The observation samples an 11 x 11 grid at 1.0 m spacing in
+the pelvis' heading frame: points ``R(yaw) local + p_pelvis``, vectors rotated by ``R(-yaw)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MAP_HALF_WIDTH = 20.0  # m
+MAP_SPACING = 0.5  # m
+MAP_N = 81
+GRID_N = 11
+GRID_SPACING = 1.0  # m; the original's documentation says 0.5, its code gives 1.0
+SINK_DISTANCE = (5.0, 7.0)  # m
+SINK_ANGLE = {0: (0.0, 0.0), 1: (0.0, 0.0), 2: (-math.pi / 2, math.pi / 2), 3: (-math.pi, math.pi)}
+PHASE = (-math.pi, math.pi)
+DWELL_TIME = (2.0, 4.0)  # s
+TARGET_RADIUS = 0.3  # m
+N_TARGETS = {0: 0, 1: math.inf, 2: math.inf, 3: 2}
+CONSTANT_VELOCITY = (1.4, 0.0)  # m/s, difficulty 0
+
+_c = np.arange(GRID_N) * GRID_SPACING - (GRID_N // 2) * GRID_SPACING
+#: Local observation grid points (121, 2), x (forward) outer, y (left) inner, as in the 339-vector layout.
+LOCAL_GRID = np.stack(np.meshgrid(_c, _c, indexing="ij"), axis=-1).reshape(-1, 2)
+#: Row of LOCAL_GRID at the pelvis (local (0, 0)).
+CENTRE = (GRID_N // 2) * GRID_N + GRID_N // 2
+
+
+def sink_velocity(points: np.ndarray, p_sink: np.ndarray, d_sink: float, phi0: float) -> np.ndarray:
+    """Velocity of a sink field at ``points`` (N, 2), from the magnitude profile above.
+
+    :param points: query points, shape (N, 2), global frame
+    :param p_sink: sink position (2,)
+    :param d_sink: agent-to-sink distance when the sink was created (m)
+    :param phi0: phase of the magnitude profile (rad)
+    :return: velocities (N, 2); zero at the sink itself
+    """
+    delta = np.asarray(p_sink, dtype=np.float64) - np.asarray(points, dtype=np.float64)
+    d = np.hypot(delta[:, 0], delta[:, 1])
+    mag = 1.3 + 0.5 * np.sin(phi0 + 2.0 * np.pi * d / d_sink)
+    mag = np.where(d > d_sink + 1.0, 1.8, mag)
+    mag = np.where(d <= 1.0, d * (1.3 + 0.5 * np.sin(phi0 + 2.0 * np.pi / d_sink)), mag)
+    scale = np.divide(mag, d, out=np.zeros_like(d), where=d > 0)
+    return delta * scale[:, None]
+
+
+def map_nodes(centre: np.ndarray) -> np.ndarray:
+    """Node positions (81 * 81, 2) of a map centred at ``centre``, x outer, y inner."""
+    axis = np.linspace(-MAP_HALF_WIDTH, MAP_HALF_WIDTH, MAP_N)
+    nodes = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    return nodes + np.asarray(centre, dtype=np.float64)
+
+
+def bilinear(values: np.ndarray, lower: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Bilinear read of a map (81 * 81, C), x outer, with its first node at ``lower``; edge value outside.
+
+    :param values: node values, shape (81 * 81, C)
+    :param lower: position of node (0, 0), shape (2,)
+    :param points: query points (N, 2)
+    :return: interpolated values (N, C)
+    """
+    u = (points - lower) * (1.0 / MAP_SPACING)
+    np.clip(u, 0.0, MAP_N - 1.0, out=u)
+    i = np.minimum(u.astype(np.intp), MAP_N - 2)
+    t = u - i
+    k = i[:, 0] * MAP_N + i[:, 1]
+    tx, ty = t[:, :1], t[:, 1:]
+    v0 = values[k] + (values[k + 1] - values[k]) * ty  # x = i, y interpolated
+    v1 = values[k + MAP_N] + (values[k + MAP_N + 1] - values[k + MAP_N]) * ty
+    return v0 + (v1 - v0) * tx
+
+
+def rotation(yaw: float) -> np.ndarray:
+    """2-D rotation matrix R(yaw) (local -> global)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+class TargetField:
+    """The moving target velocity field of one episode.
+
+    :param difficulty: 0 (constant field), 1, 2 or 3 (sink angle draws and number of targets)
+    :param dt: time per env step (s), for the dwell timer
+    """
+
+    def __init__(self, difficulty: int = 3, dt: float = 0.01) -> None:
+        if difficulty not in SINK_ANGLE:
+            raise ValueError(f"difficulty must be one of {sorted(SINK_ANGLE)}, got {difficulty!r}")
+        self.difficulty = difficulty
+        self.dt = dt
+        self.n_targets = N_TARGETS[difficulty]
+        self.values = np.zeros((MAP_N * MAP_N, 2))
+        self.lower = np.zeros(2)
+        self.p_sink = np.full(2, np.nan)
+        self.d_sink = self.phi0 = self.dwell = math.nan
+        self.path_angle = 0.0
+        self.t_target = 0.0
+        self.targets_reached = 0
+        self._points = np.empty_like(LOCAL_GRID)
+
+    def reset(self, rng: np.random.Generator, position: np.ndarray | None = None) -> None:
+        """Start an episode: the first sink is placed from the agent at ``position`` (default origin).
+
+        :param rng: the env's ``np_random``; draws r, dtheta, phi0, dwell in that order
+        :param position: agent position (2,), global frame
+        """
+        pos = np.zeros(2) if position is None else np.asarray(position, dtype=np.float64)
+        self.path_angle = 0.0
+        self.t_target = 0.0
+        self.targets_reached = 0
+        if self.difficulty == 0:
+            self.values[:] = CONSTANT_VELOCITY
+            self.lower = pos - MAP_HALF_WIDTH
+            return
+        self.p_sink = pos.copy()
+        self._new_sink(rng, pos)
+
+    def _new_sink(self, rng: np.random.Generator, pos: np.ndarray) -> None:
+        r = rng.uniform(*SINK_DISTANCE)
+        self.path_angle += rng.uniform(*SINK_ANGLE[self.difficulty])
+        self.phi0 = rng.uniform(*PHASE)
+        self.dwell = rng.uniform(*DWELL_TIME)
+        self.p_sink = self.p_sink + r * np.array([math.cos(self.path_angle), math.sin(self.path_angle)])
+        self.d_sink = float(np.hypot(*(self.p_sink - pos)))
+        self.lower = pos - MAP_HALF_WIDTH
+        self.values = sink_velocity(map_nodes(pos), self.p_sink, self.d_sink, self.phi0)
+        self.t_target = 0.0
+
+    def velocity(self, points: np.ndarray) -> np.ndarray:
+        """Field velocity (N, 2) at global ``points`` (N, 2)."""
+        return bilinear(self.values, self.lower, np.asarray(points, dtype=np.float64))
+
+    def local_field(self, position: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """The observed 11 x 11 field and the global target velocity at the pelvis.
+
+        :param position: pelvis position (2,), global frame
+        :param yaw: pelvis yaw (rad)
+        :return: ``(field, v_pelvis)``: field (2, 11, 11) in the heading frame, [component, i_x, i_y];
+            v_pelvis (2,), the global velocity at ``position``
+        """
+        rot = rotation(yaw)
+        points = np.matmul(LOCAL_GRID, rot.T, out=self._points)
+        points += position
+        v = bilinear(self.values, self.lower, points)
+        return (v @ rot).T.reshape(2, GRID_N, GRID_N), v[CENTRE]
+
+    def update(self, position: np.ndarray, rng: np.random.Generator) -> bool:
+        """Advance the dwell timer by ``dt`` with the agent at ``position``; place a new sink when reached.
+
+        :param position: pelvis position (2,), global frame
+        :param rng: the env's ``np_random``
+        :return: True when a target was reached at this call
+        """
+        if self.targets_reached >= self.n_targets:
+            return False
+        pos = np.asarray(position, dtype=np.float64)
+        if math.hypot(*(self.p_sink - pos)) < TARGET_RADIUS:
+            self.t_target += self.dt
+        else:
+            self.t_target = 0.0
+        if self.t_target <= self.dwell:
+            return False
+        self.targets_reached += 1
+        if self.targets_reached < self.n_targets:
+            self._new_sink(rng, pos)
+        return True
