@@ -37,7 +37,7 @@ class PrioritizedReplayBufferSamples(NamedTuple):
 
 
 def _check_number(name: str, value: Any, low: float, high: float, low_open: bool = False) -> float:
-    interval = f"{'(' if low_open else '['}{low}, {high}]"
+    interval = f"{'(' if low_open else '['}{low:g}, {high:g}]"
     ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
     if ok:
         value = float(value)
@@ -95,7 +95,9 @@ class NStepPrioritizedReplayBuffer(NStepReplayBuffer):
         gamma = _check_number("gamma", gamma, 0.0, 1.0)
         self.alpha = _check_number("alpha", alpha, 0.0, 1.0)
         self.beta0 = _check_number("beta0", beta0, 0.0, 1.0, low_open=True)
-        self.eps = _check_number("eps", eps, 0.0, math.inf, low_open=True)
+        self.eps = float(eps) if isinstance(eps, (int, float, np.number)) and not isinstance(eps, bool) else math.nan
+        if not (math.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps must be a finite number > 0, got {eps!r}")
         if optimize_memory_usage:
             raise ValueError("optimize_memory_usage must be False: n-step prioritized replay needs next_observations")
         if isinstance(observation_space, spaces.Dict):
