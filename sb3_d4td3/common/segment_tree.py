@@ -76,13 +76,18 @@ class SegmentTree:
         tree = self.tree
         leaves = indices + self.capacity
         tree[leaves] = values
-        # Ancestors of every leaf, one row per level going up: the whole batch climbs a level per step.
-        parents = leaves >> self._shifts
+        # Levels wider than the batch: refresh the batch's ancestors, the whole batch climbing one level per step.
+        # Narrower levels (near the root) are recomputed whole with slices, which is cheaper and gives the same values.
+        narrow = min(max(indices.size, 1).bit_length(), self.depth)  # levels 0 .. narrow - 1 have < 2 * batch nodes
+        parents = leaves >> self._shifts[: self.depth - narrow]
         lefts = parents << 1
         rights = lefts | 1
         operation = self.operation
         for parent, left, right in zip(parents, lefts, rights, strict=True):  # a repeated parent gets the same value
             tree[parent] = operation(tree[left], tree[right])
+        for level in range(narrow - 1, -1, -1):
+            first, last = 1 << level, 2 << level  # nodes of this level; their children are 2 * first .. 2 * last - 1
+            tree[first:last] = operation(tree[2 * first : 2 * last : 2], tree[2 * first + 1 : 2 * last : 2])
 
     def update_range(self, start: int, values: np.ndarray) -> None:
         """Set the contiguous leaves ``start .. start + len(values) - 1`` (faster than :meth:`update`).
