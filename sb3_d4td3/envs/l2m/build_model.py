@@ -1,0 +1,247 @@
+"""Generate the MJCF model of gait14dof22musc from its parameters: the source of truth for ``assets/*.xml``.
+
+``python -m sb3_d4td3.envs.l2m.build_model`` refreshes ``assets/gait14dof22musc_params.json`` from the reference
+JSON (``--reference``, default ``../shared/reference/gait14dof22musc.json`` from the repo root, skipped when absent)
+and writes ``assets/gait14dof22musc.xml``. Frames: OpenSim (x fwd, y up, z right) -> MuJoCo (x fwd, y left, z up).
+The tuned simulation constants (contact, limits, muscle curves) live in :mod:`.tuning`; the choices are documented
+in ``benchmarks/results/model_fidelity.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sb3_d4td3.envs.l2m import tuning
+from sb3_d4td3.envs.l2m.muscles_mjcf import muscle_xml
+from sb3_d4td3.envs.l2m.osim_geometry import knee_splines, merged_foot, os2mj, os_inertia2mj, point_in_mj_body
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+PARAMS_PATH = ASSETS / "gait14dof22musc_params.json"
+XML_PATH = ASSETS / "gait14dof22musc.xml"
+REPO_ROOT = Path(__file__).resolve().parents[3]
+DEFAULT_REFERENCE = REPO_ROOT / ".." / "shared" / "reference" / "gait14dof22musc.json"
+# OpenSim -> MuJoCo rotation (rows: MuJoCo axes in OpenSim coordinates)
+_P = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def f(*values) -> str:
+    """Format numbers compactly and exactly enough (9 significant digits)."""
+    out = []
+    for v in np.ravel(np.asarray(values, dtype=float)):
+        s = format(float(v), ".9g")
+        out.append("0" if s == "-0" else s)
+    return " ".join(out)
+
+
+def _inertial(body: dict) -> str:
+    ixx, iyy, izz = os_inertia2mj(body["inertia"][:3])
+    return f'<inertial pos="{f(os2mj(body["com"]))}" mass="{f(body["mass"])}" diaginertia="{f(ixx, iyy, izz)}"/>'
+
+
+def _foot_inertial(params: dict, side: str) -> str:
+    mass, com, inertia = merged_foot(params, side)
+    i = _P @ inertia @ _P.T
+    full = (i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2])
+    return f'<inertial pos="{f(os2mj(com))}" mass="{f(mass)}" fullinertia="{f(*full)}"/>'
+
+
+def knee_polycoef(params: dict, side: str = "r") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quartic fits (no constant term) of tx(q) - tx(0) and ty(q) - ty(0) over [-120, 10] deg; and (tx0, ty0)."""
+    tx, ty = knee_splines(params, side)
+    q = np.deg2rad(np.linspace(-120.0, 10.0, 261))
+    design = np.stack([q**k for k in range(1, 5)], axis=1)
+    cx = np.linalg.lstsq(design, tx(q) - tx(0.0), rcond=None)[0]
+    cy = np.linalg.lstsq(design, ty(q) - ty(0.0), rcond=None)[0]
+    return np.r_[0.0, cx], np.r_[0.0, cy], np.array([float(tx(0.0)), float(ty(0.0))])
+
+
+def _sites(params: dict, bodies: tuple[str, ...]) -> list[str]:
+    """Sites of the muscle path points carried by the MuJoCo bodies ``bodies`` (see muscles_mjcf.path_points)."""
+    from sb3_d4td3.envs.l2m.muscles_mjcf import path_points
+
+    lines = []
+    for m in params["muscles"]:
+        for p in path_points(m):
+            if p["mj_body"] in bodies:
+                pos = point_in_mj_body(params, p["body"], p["location"])
+                lines.append(f'<site name="{p["name"]}" pos="{f(pos)}" class="path"/>')
+    return lines
+
+
+def _contact_spheres(params: dict, side: str) -> list[str]:
+    lines = []
+    for g in params["contact_geometry"]:
+        if g["body"].endswith(f"_{side}"):
+            kind = g["name"].split("_", 1)[1]  # heel, toe1, toe2
+            pos = point_in_mj_body(params, g["body"], g["location"])
+            cls = "heel" if kind == "heel" else "toe"
+            lines.append(f'<geom name="{kind}_{side}" class="{cls}" pos="{f(pos)}" size="{f(g["radius"])}"/>')
+    return lines
+
+
+def _knee_wrap(side: str) -> list[str]:
+    """Cylinder (axis = knee axis) over which the quadriceps wrap in flexion, and the anterior side site."""
+    c = os2mj([*tuning.KNEE_WRAP_CENTER, 0.0])
+    r = tuning.KNEE_WRAP_RADIUS
+    return [
+        f'<geom name="knee_wrap_{side}" type="cylinder" pos="{f(c)}" zaxis="0 1 0" size="{f(r)} 0.05" class="wrap"/>',
+        f'<site name="knee_wrap_{side}_side" pos="{f(c + np.array([2 * r, 0, 0]))}" class="path"/>',
+    ]
+
+
+def _leg(params: dict, side: str) -> list[str]:
+    hip = params["joints"][f"hip_{side}"]
+    add_axis = os2mj(next(t["axis"] for t in hip["spatial_transform"] if t["axis_name"] == "rotation2"))
+    flex_axis = os2mj(next(t["axis"] for t in hip["spatial_transform"] if t["axis_name"] == "rotation1"))
+    knee_axis = os2mj(params["joints"][f"knee_{side}"]["spatial_transform"][0]["axis"])
+    _, _, (tx0, ty0) = knee_polycoef(params, side)
+    knee0 = os2mj([tx0, ty0, 0.0])
+    ankle = os2mj(params["joints"][f"ankle_{side}"]["location_in_parent"])
+    ankle_axis = os2mj([0.0, 0.0, 1.0])  # PinJoint: z of the joint frame (identity orientation)
+    toes = os2mj(np.asarray(params["joints"][f"subtalar_{side}"]["location_in_parent"]))
+    toes = toes + os2mj(params["joints"][f"mtp_{side}"]["location_in_parent"])
+    b = params["bodies"]
+    return [
+        f'<body name="femur_{side}" pos="{f(os2mj(hip["location_in_parent"]))}">',
+        _inertial(b[f"femur_{side}"]),
+        f'<joint name="hip_flexion_{side}" axis="{f(flex_axis)}"/>',
+        f'<joint name="hip_adduction_{side}" axis="{f(add_axis)}"/>',
+        f'<geom class="bone" fromto="0 0 0 {f(knee0)}" size="0.045"/>',
+        *_knee_wrap(side),
+        *_sites(params, (f"femur_{side}",)),
+        f'<body name="tibia_{side}" pos="{f(knee0)}">',
+        _inertial(b[f"tibia_{side}"]),
+        f'<joint name="knee_tx_{side}" type="slide" axis="1 0 0" class="knee_slide"/>',
+        f'<joint name="knee_ty_{side}" type="slide" axis="0 0 1" class="knee_slide"/>',
+        f'<joint name="knee_angle_{side}" axis="{f(knee_axis)}"/>',
+        f'<geom class="bone" fromto="0 0 0 {f(ankle)}" size="0.035"/>',
+        *_sites(params, (f"tibia_{side}",)),
+        f'<body name="foot_{side}" pos="{f(ankle)}">',
+        _foot_inertial(params, side),
+        f'<joint name="ankle_angle_{side}" axis="{f(ankle_axis)}"/>',
+        f'<geom class="bone" type="box" pos="{f(0.06, toes[1] / 2, -0.03)}" size="0.1 0.04 0.02"/>',
+        *_contact_spheres(params, side),
+        *_sites(params, (f"foot_{side}",)),
+        "</body>",
+        "</body>",
+        "</body>",
+    ]
+
+
+def _torso(params: dict) -> list[str]:
+    back = params["joints"]["back"]
+    lumbar = back["coordinates"]["lumbar_extension"]["default"]
+    axis = os2mj([0.0, 0.0, 1.0])
+    head = os2mj(params["joints"]["back_0"]["location_in_parent"])
+    return [
+        f'<body name="torso" pos="{f(os2mj(back["location_in_parent"]))}" axisangle="{f(axis)} {f(lumbar)}">',
+        _inertial(params["bodies"]["torso"]),
+        f'<geom class="bone" fromto="0 0 0.05 {f(head)}" size="0.1"/>',
+        f'<geom class="bone" type="sphere" pos="{f(head + np.array([0, 0, 0.08]))}" size="0.1"/>',
+        "</body>",
+    ]
+
+
+def _keyframe(params: dict) -> list[str]:
+    """Keyframe ``init``: the original's reset pose (pelvis_ty 0.94, all else 0; knee slides at their q = 0 value,
+    which is 0 since the tibia body sits at the q = 0 offset), zero velocity, activations 0.05."""
+    nq = 6 + 2 * (2 + 3 + 1)
+    qpos = np.zeros(nq)
+    qpos[1] = params["init_pelvis_ty"]
+    act = np.full(len(params["actuator_order"]), 0.05)
+    return ["  <keyframe>", f'    <key name="init" qpos="{f(qpos)}" act="{f(act)}"/>', "  </keyframe>"]
+
+
+def build_xml(params: dict) -> str:
+    """The MJCF text of the model (deterministic). Two passes: the first measures the MuJoCo muscle path lengths
+    at the default pose, which set the effective tendon slack lengths of the second."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(_build_xml(params, None))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)  # qpos0 is the default pose (pelvis height does not change lengths)
+    lengths = {name: float(data.ten_length[i]) for i, name in enumerate(params["actuator_order"])}
+    return _build_xml(params, lengths)
+
+
+def _build_xml(params: dict, mj_lengths: dict[str, float] | None) -> str:
+    t = tuning
+    cx, cy, _ = knee_polycoef(params, "r")
+    cxl, cyl, _ = knee_polycoef(params, "l")
+    pelvis = params["bodies"]["pelvis"]
+    sphere = 'type="sphere" contype="0" conaffinity="1" condim="3" group="2" mass="0" rgba=".3 .3 .9 1"'
+    fric = f'friction="{f(t.FRICTION, 0, 0)}"'
+    lines = [
+        '<mujoco model="gait14dof22musc">',
+        f"  <!-- Generated by sb3_d4td3/envs/l2m/build_model.py; do not edit. Model: {params['credits']} -->",
+        '  <compiler angle="radian" autolimits="true"><lengthrange mode="none"/></compiler>',
+        f'  <option timestep="{f(t.TIMESTEP)}" integrator="{t.INTEGRATOR}" cone="{t.CONE}" '
+        f'gravity="0 0 {f(params["gravity"][1])}"/>',
+        '  <size memory="1M"/>',
+        '  <visual><global offwidth="640" offheight="480"/></visual>',
+        "  <default>",
+        '    <joint type="hinge" limited="false" armature="0" damping="0"/>',
+        '    <default class="knee_slide"><joint type="slide"/></default>',
+        '    <default class="bone"><geom type="capsule" contype="0" conaffinity="0" group="1" mass="0" '
+        'rgba=".8 .75 .65 1"/></default>',
+        '    <default class="wrap"><geom contype="0" conaffinity="0" group="3" mass="0" rgba=".5 .5 .5 .3"/></default>',
+        '    <default class="path"><site size="0.006" group="3" rgba=".8 .2 .2 1"/></default>',
+        f'    <default class="heel"><geom {sphere} {fric} solref="{f(*t.SOLREF_HEEL)}" '
+        f'solimp="{f(*t.SOLIMP_HEEL)}"/></default>',
+        f'    <default class="toe"><geom {sphere} {fric} solref="{f(*t.SOLREF_TOE)}" solimp="{f(*t.SOLIMP_TOE)}"/></default>',
+        '    <default class="muscle"><muscle ctrllimited="true" ctrlrange="0 1" '
+        f'timeconst="{f(*t.MUSCLE_TIMECONST)}"/></default>',
+        "  </default>",
+        "  <worldbody>",
+        '    <light pos="0 0 3" dir="0 0 -1" directional="true"/>',
+        f'    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="0" condim="3" {fric} '
+        'solmix="0" rgba=".5 .55 .6 1"/>',
+        '    <body name="pelvis" pos="0 0 0">',
+        f"      {_inertial(pelvis)}",
+        '      <joint name="pelvis_tx" type="slide" axis="1 0 0"/>',
+        '      <joint name="pelvis_ty" type="slide" axis="0 0 1"/>',
+        f'      <joint name="pelvis_tz" type="slide" axis="{f(os2mj([0, 0, 1]))}"/>',
+        f'      <joint name="pelvis_tilt" axis="{f(os2mj([0, 0, 1]))}"/>',
+        f'      <joint name="pelvis_list" axis="{f(os2mj([1, 0, 0]))}"/>',
+        f'      <joint name="pelvis_rotation" axis="{f(os2mj([0, 1, 0]))}"/>',
+        '      <geom class="bone" type="ellipsoid" pos="-0.07 0 0" size="0.08 0.14 0.07"/>',
+        *("      " + s for s in _sites(params, ("pelvis",))),
+        *("      " + s for s in _torso(params)),
+        *("      " + s for s in _leg(params, "r")),
+        *("      " + s for s in _leg(params, "l")),
+        "    </body>",
+        "  </worldbody>",
+        "  <equality>",
+        f'    <joint name="knee_tx_r_coupling" joint1="knee_tx_r" joint2="knee_angle_r" polycoef="{f(cx)}" {t.EQ_SOL}/>',
+        f'    <joint name="knee_ty_r_coupling" joint1="knee_ty_r" joint2="knee_angle_r" polycoef="{f(cy)}" {t.EQ_SOL}/>',
+        f'    <joint name="knee_tx_l_coupling" joint1="knee_tx_l" joint2="knee_angle_l" polycoef="{f(cxl)}" {t.EQ_SOL}/>',
+        f'    <joint name="knee_ty_l_coupling" joint1="knee_ty_l" joint2="knee_angle_l" polycoef="{f(cyl)}" {t.EQ_SOL}/>',
+        "  </equality>",
+        *muscle_xml(params, f, mj_lengths),
+        *_keyframe(params),
+        "</mujoco>",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reference", type=Path, default=DEFAULT_REFERENCE, help="reference gait14dof22musc.json")
+    parser.add_argument("--out", type=Path, default=XML_PATH, help="output MJCF path")
+    args = parser.parse_args(argv)
+    if args.reference.exists():
+        from sb3_d4td3.envs.l2m.reference_params import write
+
+        write(args.reference, PARAMS_PATH)
+        print(f"refreshed {PARAMS_PATH} from {args.reference}")
+    params = json.loads(PARAMS_PATH.read_text())
+    args.out.write_text(build_xml(params))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
