@@ -1,0 +1,170 @@
+"""RayVecEnv: a drop-in for SubprocVecEnv (same results step for step), its methods, and errors naming the worker."""
+
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from stable_baselines3 import TD3  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
+from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
+
+from sb3_d4td3.common.ray_vec_env import RayVecEnv, RayWorkerError  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_session():
+    # Ray workers cannot import this test module: send its functions and classes by value.
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+class ImageEnv(gym.Env):
+    """Counts steps, renders a tiny image showing the count, and raises at step ``fail_at`` (if set)."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, fail_at: int | None = None):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+        self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+        self.render_mode, self.fail_at, self.t = "rgb_array", fail_at, 0
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = int((options or {}).get("start", 0))
+        return np.array([self.t, self.np_random.random()], np.float32), {"start": self.t}
+
+    def step(self, action):
+        self.t += 1
+        if self.fail_at is not None and self.t >= self.fail_at:
+            raise RuntimeError("boom")
+        obs = np.array([self.t, float(action[0])], np.float32)
+        return obs, float(self.t), self.t % 7 == 0, self.t % 5 == 0, {"t": self.t}
+
+    def render(self):
+        return np.full((2, 3, 3), self.t, np.uint8)
+
+
+def pendulum():
+    return Monitor(gym.make("Pendulum-v1", max_episode_steps=30))
+
+
+def same(a, b) -> bool:
+    """Deep equality of infos (dicts, lists, arrays); Monitor's episode wall time ``t`` is ignored."""
+    if isinstance(a, dict):
+        keys = set(a) - {"t"} if "l" in a and "r" in a else set(a)
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in keys)
+    if isinstance(a, list | tuple):
+        return isinstance(b, list | tuple) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+    return np.array_equal(a, b)
+
+
+def assert_same_step(ours, theirs, step):
+    for a, b in zip(ours[:3], theirs[:3], strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b), f"step {step}"
+    assert same(list(ours[3]), list(theirs[3])), f"step {step}: infos differ"
+
+
+def run_both(env_fn, n_envs, envs_per_worker, n_steps, seed):
+    rng = np.random.default_rng(seed)
+    ours, theirs = RayVecEnv([env_fn] * n_envs, envs_per_worker=envs_per_worker), SubprocVecEnv([env_fn] * n_envs)
+    try:
+        assert ours.observation_space == theirs.observation_space and ours.action_space == theirs.action_space
+        ours.seed(seed), theirs.seed(seed)
+        assert np.array_equal(ours.reset(), theirs.reset())
+        assert same(list(ours.reset_infos), list(theirs.reset_infos))
+        n_done = 0
+        for step in range(n_steps):
+            low, high = ours.action_space.low, ours.action_space.high
+            actions = rng.uniform(low, high, (n_envs, *ours.action_space.shape)).astype(np.float32)
+            result_a, result_b = ours.step(actions), theirs.step(actions)
+            assert_same_step(result_a, result_b, step)
+            assert same(list(ours.reset_infos), list(theirs.reset_infos))
+            n_done += result_a[2].sum()
+        return n_done
+    finally:
+        ours.close(), theirs.close()
+
+
+def test_matches_subproc_vec_env_on_pendulum():
+    # 30-step episodes: several auto-resets with terminal_observation and TimeLimit.truncated in the infos
+    n_done = run_both(pendulum, n_envs=3, envs_per_worker=2, n_steps=95, seed=3)
+    assert n_done == 9
+
+
+def test_matches_subproc_vec_env_on_l2m():
+    pytest.importorskip("sb3_d4td3.envs.l2m.env")
+
+    def make():
+        return Monitor(gym.make("L2MWalkAround-v0", max_episode_steps=25))
+
+    assert run_both(make, n_envs=2, envs_per_worker=1, n_steps=30, seed=1) >= 2
+
+
+def test_methods_match_subproc_vec_env():
+    fns = [ImageEnv] * 3
+    ours, theirs = RayVecEnv(fns, envs_per_worker=2), SubprocVecEnv(fns)
+    try:
+        for venv in (ours, theirs):
+            venv.set_options([{"start": 10}, {}, {"start": 30}])
+            venv.seed(5)
+        assert np.array_equal(ours.reset(), theirs.reset())
+        assert list(ours.reset_infos) == list(theirs.reset_infos) == [{"start": 10}, {"start": 0}, {"start": 30}]
+        actions = np.zeros((3, 1), np.float32)
+        assert_same_step(ours.step(actions), theirs.step(actions), 0)
+        assert ours.render_mode == "rgb_array"
+        assert [img.tolist() for img in ours.get_images()] == [img.tolist() for img in theirs.get_images()]
+        assert ours.get_attr("t") == theirs.get_attr("t") == [11, 1, 31]
+        assert ours.get_attr("t", indices=[2, 0]) == [31, 11]
+        ours.set_attr("t", 100, indices=[1, 2])
+        assert ours.get_attr("t") == [11, 100, 100]
+        assert ours.env_method("render", indices=[2])[0][0, 0, 0] == 100
+        assert ours.env_method("reset", seed=0, options={"start": 4}, indices=1)[0][1] == {"start": 4}
+        assert ours.has_attr("fail_at") and not ours.has_attr("missing")
+        assert ours.env_is_wrapped(Monitor) == theirs.env_is_wrapped(Monitor) == [False] * 3
+        assert ours.seed(7) == theirs.seed(7) == [7, 8, 9]
+    finally:
+        ours.close(), theirs.close()
+    ours.close()  # twice is fine
+
+
+def test_env_exception_names_the_worker():
+    venv = RayVecEnv([ImageEnv, ImageEnv, lambda: ImageEnv(fail_at=3)], envs_per_worker=2)
+    venv.reset()
+    venv.step(np.zeros((3, 1), np.float32))
+    venv.step(np.zeros((3, 1), np.float32))
+    with pytest.raises(RayWorkerError, match=r"RayVecEnv worker 1 \(env 2\) raised .*boom") as error:
+        venv.step(np.zeros((3, 1), np.float32))
+    assert error.value.worker_index == 1
+    venv.close()
+
+
+def test_dead_worker_names_the_worker():
+    venv = RayVecEnv([ImageEnv] * 4, envs_per_worker=2)
+    venv.reset()
+    ray.kill(venv.workers[1])
+    with pytest.raises(RayWorkerError, match=r"RayVecEnv worker 1 \(envs 2-3\) died"):
+        venv.step(np.zeros((4, 1), np.float32))
+    venv.close()
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="envs_per_worker"):
+        RayVecEnv([ImageEnv], envs_per_worker=0)
+    with pytest.raises(ValueError, match="env_fns"):
+        RayVecEnv([])
+    with pytest.raises(ValueError, match="num_cpus"):
+        RayVecEnv([ImageEnv], num_cpus=-1)
+
+
+def test_td3_learns_with_ray_vec_env():
+    venv = RayVecEnv([pendulum] * 2)
+    model = TD3("MlpPolicy", venv, learning_starts=50, policy_kwargs={"net_arch": [8]}, seed=0)
+    model.learn(120)
+    assert model.num_timesteps == 120 and model.replay_buffer.size() == 60
+    venv.close()
