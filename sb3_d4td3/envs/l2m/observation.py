@@ -82,15 +82,14 @@ def obs_index(name: str, compact: bool = False) -> int:
 
 
 def _leg_dict(body: np.ndarray, start: int) -> dict:
-    b = body[start : start + 44]
+    b = body[start : start + 44].copy()
     leg = {
-        "ground_reaction_forces": [float(x) for x in b[0:3]],
-        "joint": {j: float(b[3 + i]) for i, j in enumerate(JOINTS)},
-        "d_joint": {j: float(b[7 + i]) for i, j in enumerate(JOINTS)},
+        "ground_reaction_forces": b[0:3],
+        "joint": {j: b[3 + i, ...] for i, j in enumerate(JOINTS)},
+        "d_joint": {j: b[7 + i, ...] for i, j in enumerate(JOINTS)},
     }
     for i, m in enumerate(MUSCLES):
-        f, length, v = b[11 + 3 * i : 14 + 3 * i]
-        leg[m] = {"f": float(f), "l": float(length), "v": float(v)}
+        leg[m] = {q: b[11 + 3 * i + k, ...] for k, q in enumerate("flv")}
     return leg
 
 
@@ -100,21 +99,19 @@ def obs_to_dict(obs: np.ndarray) -> dict:
     ``{"v_tgt_field": (2, 11, 11) array, "pelvis": {"height", "pitch", "roll", "vel": [6]},
     "r_leg"/"l_leg": {"ground_reaction_forces": [3], "joint": {...}, "d_joint": {...}, "HAB": {"f", "l", "v"}, ...}}``
 
+    The keys are the original's; the leaves are float64 NumPy arrays (0-d for the original's floats,
+    1-d for its lists), as the Dict observation space declares.
+
     :param obs: a 339-vector in ``OBS_NAMES`` order
-    :return: the nested dict (floats and lists, as the original)
+    :return: the nested dict
     """
     obs = np.asarray(obs, dtype=np.float64)
     if obs.shape != (len(OBS_NAMES),):
         raise ValueError(f"obs must have shape ({len(OBS_NAMES)},), got {obs.shape}")
-    body = obs[N_FIELD:]
+    body = obs[N_FIELD:].copy()
     return {
         "v_tgt_field": obs[:N_FIELD].reshape(2, len(GRID), len(GRID)).copy(),
-        "pelvis": {
-            "height": float(body[0]),
-            "pitch": float(body[1]),
-            "roll": float(body[2]),
-            "vel": [float(x) for x in body[3:9]],
-        },
+        "pelvis": {"height": body[0, ...], "pitch": body[1, ...], "roll": body[2, ...], "vel": body[3:9]},
         "r_leg": _leg_dict(body, 9),
         "l_leg": _leg_dict(body, 53),
     }

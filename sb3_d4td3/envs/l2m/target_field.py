@@ -64,23 +64,61 @@ def map_nodes(centre: np.ndarray) -> np.ndarray:
     return nodes + np.asarray(centre, dtype=np.float64)
 
 
-def bilinear(values: np.ndarray, lower: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Bilinear read of a map (81 * 81, C), x outer, with its first node at ``lower``; edge value outside.
+def cell_coefficients(values: np.ndarray) -> np.ndarray:
+    """Per-cell bilinear coefficients (81 * 81, 8): ``v = c0 + c1 tx + c2 ty + c3 tx ty`` (each 2 components).
 
-    :param values: node values, shape (81 * 81, C)
+    Row ``i * 81 + j`` holds the cell whose lower corner is node (i, j); the last row and column are unused.
+
+    :param values: node values (81 * 81, 2), x outer
+    """
+    v = values.reshape(MAP_N, MAP_N, 2)
+    coef = np.zeros((MAP_N, MAP_N, 4, 2))
+    v00, v10, v01, v11 = v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]
+    coef[:-1, :-1, 0], coef[:-1, :-1, 1], coef[:-1, :-1, 2] = v00, v10 - v00, v01 - v00
+    coef[:-1, :-1, 3] = v11 - v10 - v01 + v00
+    return coef.reshape(MAP_N * MAP_N, 8)
+
+
+class _Interpolator:
+    """Bilinear reads of ``n`` points at a time with preallocated buffers (no per-point Python loop)."""
+
+    def __init__(self, n: int) -> None:
+        self.i = np.empty((n, 2), np.intp)
+        self.t = np.empty((n, 3))
+        self.g = np.empty((n, 8))
+        self.tmp = np.empty((n, 2))
+        self.stride = np.array([MAP_N, 1])
+
+    def __call__(self, coef: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Values at fractional node indices ``u`` (n, 2) (overwritten), clamped to the map, into ``out`` (n, 2)."""
+        i, t, g, tmp = self.i, self.t, self.g, self.tmp
+        np.maximum(u, 0.0, out=u)
+        np.minimum(u, MAP_N - 1.0, out=u)
+        np.copyto(i, u, casting="unsafe")  # floor, as u >= 0
+        np.minimum(i, MAP_N - 2, out=i)
+        np.subtract(u, i, out=t[:, :2])
+        np.multiply(t[:, 0], t[:, 1], out=t[:, 2])
+        np.take(coef, i @ self.stride, axis=0, out=g)
+        np.multiply(g[:, 2:4], t[:, 0:1], out=out)
+        out += g[:, 0:2]
+        np.multiply(g[:, 4:6], t[:, 1:2], out=tmp)
+        out += tmp
+        np.multiply(g[:, 6:8], t[:, 2:3], out=tmp)
+        out += tmp
+        return out
+
+
+def bilinear(values: np.ndarray, lower: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Bilinear read of a map (81 * 81, 2), x outer, with its first node at ``lower``; edge value outside.
+
+    :param values: node values, shape (81 * 81, 2)
     :param lower: position of node (0, 0), shape (2,)
     :param points: query points (N, 2)
-    :return: interpolated values (N, C)
+    :return: interpolated values (N, 2)
     """
+    points = np.asarray(points, dtype=np.float64)
     u = (points - lower) * (1.0 / MAP_SPACING)
-    np.clip(u, 0.0, MAP_N - 1.0, out=u)
-    i = np.minimum(u.astype(np.intp), MAP_N - 2)
-    t = u - i
-    k = i[:, 0] * MAP_N + i[:, 1]
-    tx, ty = t[:, :1], t[:, 1:]
-    v0 = values[k] + (values[k + 1] - values[k]) * ty  # x = i, y interpolated
-    v1 = values[k + MAP_N] + (values[k + MAP_N + 1] - values[k + MAP_N]) * ty
-    return v0 + (v1 - v0) * tx
+    return _Interpolator(len(points))(cell_coefficients(values), u, np.empty_like(u))
 
 
 def rotation(yaw: float) -> np.ndarray:
@@ -103,13 +141,17 @@ class TargetField:
         self.dt = dt
         self.n_targets = N_TARGETS[difficulty]
         self.values = np.zeros((MAP_N * MAP_N, 2))
+        self._coef = cell_coefficients(self.values)
         self.lower = np.zeros(2)
         self.p_sink = np.full(2, np.nan)
         self.d_sink = self.phi0 = self.dwell = math.nan
         self.path_angle = 0.0
         self.t_target = 0.0
         self.targets_reached = 0
-        self._points = np.empty_like(LOCAL_GRID)
+        self._u = np.empty_like(LOCAL_GRID)
+        self._v = np.empty_like(LOCAL_GRID)
+        self._grid = LOCAL_GRID * (1.0 / MAP_SPACING)
+        self._interp = _Interpolator(len(LOCAL_GRID))
 
     def reset(self, rng: np.random.Generator, position: np.ndarray | None = None) -> None:
         """Start an episode: the first sink is placed from the agent at ``position`` (default origin).
@@ -123,6 +165,7 @@ class TargetField:
         self.targets_reached = 0
         if self.difficulty == 0:
             self.values[:] = CONSTANT_VELOCITY
+            self._coef = cell_coefficients(self.values)
             self.lower = pos - MAP_HALF_WIDTH
             return
         self.p_sink = pos.copy()
@@ -137,25 +180,31 @@ class TargetField:
         self.d_sink = float(np.hypot(*(self.p_sink - pos)))
         self.lower = pos - MAP_HALF_WIDTH
         self.values = sink_velocity(map_nodes(pos), self.p_sink, self.d_sink, self.phi0)
+        self._coef = cell_coefficients(self.values)
         self.t_target = 0.0
 
     def velocity(self, points: np.ndarray) -> np.ndarray:
         """Field velocity (N, 2) at global ``points`` (N, 2)."""
-        return bilinear(self.values, self.lower, np.asarray(points, dtype=np.float64))
+        points = np.asarray(points, dtype=np.float64)
+        u = (points - self.lower) * (1.0 / MAP_SPACING)
+        return _Interpolator(len(points))(self._coef, u, np.empty_like(u))
 
-    def local_field(self, position: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    def local_field(self, position: np.ndarray, yaw: float, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The observed 11 x 11 field and the global target velocity at the pelvis.
 
         :param position: pelvis position (2,), global frame
         :param yaw: pelvis yaw (rad)
-        :return: ``(field, v_pelvis)``: field (2, 11, 11) in the heading frame, [component, i_x, i_y];
-            v_pelvis (2,), the global velocity at ``position``
+        :param out: optional contiguous (242,) float64 buffer to write the field into
+        :return: ``(field, v_pelvis)``: field (2, 11, 11) in the heading frame, [component, i_x, i_y]
+            (a view of ``out`` when given); v_pelvis (2,), the global velocity at ``position``
         """
         rot = rotation(yaw)
-        points = np.matmul(LOCAL_GRID, rot.T, out=self._points)
-        points += position
-        v = bilinear(self.values, self.lower, points)
-        return (v @ rot).T.reshape(2, GRID_N, GRID_N), v[CENTRE]
+        u = np.matmul(self._grid, rot.T, out=self._u)  # fractional node indices of R(yaw) local + p
+        u += (np.asarray(position) - self.lower) * (1.0 / MAP_SPACING)
+        v = self._interp(self._coef, u, self._v)
+        field = np.empty(2 * len(LOCAL_GRID)) if out is None else out
+        np.matmul(v, rot, out=field.reshape(2, -1).T)  # R(-yaw) v, component-major
+        return field.reshape(2, GRID_N, GRID_N), v[CENTRE].copy()
 
     def update(self, position: np.ndarray, rng: np.random.Generator) -> bool:
         """Advance the dwell timer by ``dt`` with the agent at ``position``; place a new sink when reached.

@@ -1,0 +1,301 @@
+"""``L2MWalkAround-v0``: the NeurIPS 2019 Learn to Move walker (osim-rl's ``L2M2019Env``) on MuJoCo.
+
+22 muscle excitations in [0, 1] are held for 0.01 s per step; the observation is the original's 339-vector
+(see :mod:`.observation`), its dict form or the compact 101-vector; the reward is round 2's by default
+(round 1 for difficulties 0-2, as the original); the target field is :mod:`.target_field`'s.
+
+Deliberate departures from the original:
+
+- no one-step reward lag: the footstep reward and target bonus are paid on the step they happen (the
+  original computed the reward before updating footsteps and targets);
+- round 1's time-limit bonus ``10 + 10 dt`` no longer crashes when no footstep lands on the last step
+  (``dt`` is then the time since the last footstep);
+- ``reset(seed=0)`` seeds (the original ignored falsy seeds), and all draws use the env's ``np_random``;
+- at difficulty 3, after the second target no new sink is drawn and no further bonus is paid.
+
+Time limit: ``time_limit`` (default 1000 steps at difficulties 0-2, 2500 at 3) truncates the episode and
+triggers the time-limit payment. ``gym.make(..., max_episode_steps=N)`` sets it to N (see
+:class:`TimeLimitSync`); when wrapping by hand in ``TimeLimit``, pass the same ``time_limit``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from sb3_d4td3.envs.l2m import model as l2m_model
+from sb3_d4td3.envs.l2m.body import GRF_SENSOR_XML, GRF_SENSORS, BodyReader
+from sb3_d4td3.envs.l2m.observation import N_BODY, N_FIELD, dict_space, obs_to_dict
+from sb3_d4td3.envs.l2m.render import Rendering
+from sb3_d4td3.envs.l2m.reward import FootstepReward
+from sb3_d4td3.envs.l2m.target_field import CENTRE, TargetField
+
+DT = 0.01  # s per env step
+FALL_HEIGHT = 0.6  # m, pelvis height that ends the episode
+DIFFICULTIES = (0, 1, 2, 3)
+TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: 2500}
+OBSERVATION_MODES = ("full", "compact")
+_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
+_FIELD_AT_PELVIS = [CENTRE, N_FIELD // 2 + CENTRE]  # v_tgt_field (fwd, left) at local (0, 0)
+INIT_POSE_FIELDS = (
+    "v_fwd", "v_right", "pelvis_ty", "trunk_lean",
+    "r_hip_abd", "r_hip_ext", "r_knee_ext", "r_ankle_plantarflex",
+    "l_hip_abd", "l_hip_ext", "l_knee_ext", "l_ankle_plantarflex",
+)  # fmt: skip
+# init_pose entries 3.. -> (joint, sign): the observation's signs
+_POSE_JOINTS = [("pelvis_tilt", -1.0)] + [
+    (f"{j}_{s}", sign)
+    for s in "rl"
+    for j, sign in (("hip_adduction", -1.0), ("hip_flexion", -1.0), ("knee_angle", 1.0), ("ankle_angle", -1.0))
+]
+
+
+def load_env_model() -> mujoco.MjModel:
+    """The model with the two foot contact-force sensors (added here if the packaged XML lacks them)."""
+    model = l2m_model.load_model()
+    if all(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n) >= 0 for n in GRF_SENSORS):
+        return model
+    xml = l2m_model.XML_PATH.read_text()
+    cut = xml.rindex("</mujoco>")
+    return mujoco.MjModel.from_xml_string(f"{xml[:cut]}<sensor>{GRF_SENSOR_XML}</sensor>\n{xml[cut:]}")
+
+
+def _check_pose(init_pose: Any, name: str) -> np.ndarray | None:
+    if init_pose is None:
+        return None
+    pose = np.asarray(init_pose, dtype=np.float64)
+    if pose.shape != (len(INIT_POSE_FIELDS),) or not np.isfinite(pose).all():
+        raise ValueError(f"{name} must be {len(INIT_POSE_FIELDS)} finite values {INIT_POSE_FIELDS}, got {init_pose!r}")
+    return pose
+
+
+class L2MWalkAroundEnv(gym.Env):
+    """The L2M2019 walker: 22 muscles, a target velocity field, footstep rewards.
+
+    :param difficulty: 0 (constant field 1.4 m/s forward), 1, 2 (round 1) or 3 (round 2, default)
+    :param reward_round: 1 or 2; default 1 at difficulties 0-2, 2 at 3
+    :param observation_mode: ``"full"`` (the 339-vector) or ``"compact"`` (97 body values, target velocity
+        at the pelvis and its difference from the pelvis velocity: 101)
+    :param obs_as_dict: return the original's observation dict (full mode only)
+    :param time_limit: steps per episode; default 1000 (difficulties 0-2) or 2500 (3)
+    :param init_pose: the original's 12-field initial pose (``INIT_POSE_FIELDS``); default standing still
+    :param render_mode: ``None``, ``"rgb_array"`` (offscreen; ``MUJOCO_GL=egl`` or ``osmesa`` headless) or ``"human"``
+    :param width: image width for ``rgb_array``
+    :param height: image height for ``rgb_array``
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": round(1 / DT)}
+
+    def __init__(
+        self,
+        difficulty: int = 3,
+        reward_round: int | None = None,
+        observation_mode: str = "full",
+        obs_as_dict: bool = False,
+        time_limit: int | None = None,
+        init_pose: Any = None,
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+    ) -> None:
+        if isinstance(difficulty, bool) or difficulty not in DIFFICULTIES:
+            raise ValueError(f"difficulty must be one of {DIFFICULTIES}, got {difficulty!r}")
+        if reward_round is None:
+            reward_round = 2 if difficulty == 3 else 1
+        if reward_round not in (1, 2):
+            raise ValueError(f"reward_round must be 1, 2 or None, got {reward_round!r}")
+        if observation_mode not in OBSERVATION_MODES:
+            raise ValueError(f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}")
+        if obs_as_dict and observation_mode != "full":
+            raise ValueError("obs_as_dict=True needs observation_mode='full'")
+        if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1):
+            raise ValueError(f"time_limit must be a positive int or None, got {time_limit!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.difficulty, self.reward_round = int(difficulty), reward_round
+        self.observation_mode, self.obs_as_dict = observation_mode, bool(obs_as_dict)
+        self.time_limit = TIME_LIMIT[self.difficulty] if time_limit is None else time_limit
+        self._explicit_time_limit = time_limit is not None
+        self.init_pose = _check_pose(init_pose, "init_pose")
+        self.render_mode = render_mode
+
+        self.model = load_env_model()
+        self.data = mujoco.MjData(self.model)
+        self._key = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_KEY, l2m_model.INIT_KEYFRAME)
+        self.n_substeps = max(1, round(DT / self.model.opt.timestep))
+        self._integrate = self._integrator()
+        self._reader = BodyReader(self.model, l2m_model.muscle_params(self.model))
+        jid = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j, _ in _POSE_JOINTS]
+        self._pose_q, self._pose_sign = self.model.jnt_qposadr[jid], np.array([s for _, s in _POSE_JOINTS])
+        self.field = TargetField(self.difficulty, DT)
+        self.rewarder = FootstepReward(reward_round, DT)
+        self._rendering = Rendering(self, width, height)
+
+        self.action_space = spaces.Box(0.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
+        n_obs = N_FIELD + N_BODY if observation_mode == "full" else N_BODY + 4
+        if self.obs_as_dict:
+            self.observation_space = dict_space()
+        else:
+            self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float32)
+        self._obs = np.zeros(N_FIELD + N_BODY)
+        self._compact = np.zeros(N_BODY + 4)
+        self._elapsed = 0
+        self._v_tgt = np.zeros(2)
+
+    # --- simulation ----------------------------------------------------------------------------------
+    def _integrator(self):
+        """One physics step from an already forward-computed state (``mj_step`` with its forward pass moved)."""
+        m, d, kind = self.model, self.data, self.model.opt.integrator
+        if kind == mujoco.mjtIntegrator.mjINT_EULER:
+            return lambda: mujoco.mj_Euler(m, d)
+        if kind == mujoco.mjtIntegrator.mjINT_RK4:
+            return lambda: mujoco.mj_RungeKutta(m, d, 4)
+        if kind in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
+            return lambda: mujoco.mj_implicit(m, d)
+        return lambda: mujoco.mj_step(m, d)  # unknown integrator: recompute the forward pass
+
+    def _simulate(self) -> None:
+        """Advance 0.01 s; the state stays forward-computed so the observation is of the new state."""
+        m, d = self.model, self.data
+        mujoco.mj_fwdActuation(m, d)  # the new excitations only change act_dot (forces follow activations)
+        self._integrate()
+        if self.n_substeps > 1:
+            mujoco.mj_step(m, d, self.n_substeps - 1)
+        mujoco.mj_forward(m, d)
+
+    def _apply_pose(self, pose: np.ndarray) -> None:
+        d, r = self.data, self._reader
+        d.qvel[r.v_pelvis[0]], d.qvel[r.v_pelvis[2]] = pose[0], pose[1]
+        d.qpos[r.q_pelvis[1]] = pose[2]
+        d.qpos[self._pose_q] = self._pose_sign * pose[3:]
+        m = self.model
+        for e in np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_JOINT):  # knee translations follow the angle
+            q1, q2 = m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]]
+            x = d.qpos[q2] - m.qpos0[q2]
+            d.qpos[q1] = m.qpos0[q1] + np.polyval(m.eq_data[e, 4::-1], x)
+
+    # --- gymnasium API -------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Stand at the ``init`` keyframe (activations 0.05), or ``options["init_pose"]`` / ``init_pose``."""
+        super().reset(seed=seed)
+        options = {} if options is None else options
+        if not isinstance(options, dict) or set(options) - {"init_pose"}:
+            raise ValueError(f"options must be None or a dict with keys ('init_pose',), got {options!r}")
+        pose = _check_pose(options.get("init_pose"), "options['init_pose']")
+        pose = self.init_pose if pose is None else pose
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self._key)
+        if pose is not None:
+            self._apply_pose(pose)
+        mujoco.mj_forward(self.model, self.data)
+        self._elapsed = 0
+        self._warnings = 0
+        self._reader.read(self.data, self._obs[N_FIELD:])
+        self.field.reset(self.np_random, self._reader.position)
+        self.rewarder.reset()
+        self._rendering.reset()
+        terms = dict.fromkeys(("alive", "footstep_duration", "footstep_velocity", "footstep_effort"), 0.0)
+        terms.update(target_bonus=0.0, time_limit_bonus=0.0)
+        return self._observation(), self._info(terms, False)
+
+    def step(self, action: Any):
+        """Hold the 22 excitations (clipped to [0, 1]) for 0.01 s."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.model.nu,):
+            raise ValueError(f"action must have shape ({self.model.nu},), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite values in [0, 1], got {action!r}")
+        np.clip(a, 0.0, 1.0, out=self.data.ctrl)
+        self._simulate()
+        self._elapsed += 1
+        reader = self._reader
+        reader.read(self.data, self._obs[N_FIELD:])
+        fallen = self.data.qpos[reader.q_pelvis[1]] < FALL_HEIGHT
+        at_limit = self._elapsed >= self.time_limit
+        self._field_obs()  # v_tgt at the pelvis of the field being followed (before a target update)
+        unstable = fallen and self._diverged()
+        reached = self.field.update(reader.position, self.np_random) if not unstable else False
+        act = self.data.act
+        reward, terms, new = self.rewarder.step(
+            reader.foot_force[:, 2], float(np.dot(act, act)), reader.velocity, self._v_tgt, reached, fallen, at_limit
+        )
+        if reached:
+            self._field_obs()
+        self._rendering.step()
+        info = self._info(terms, new)
+        if unstable:
+            info["physics_unstable"] = True  # MuJoCo reset the state after a divergence; the episode ends
+        return self._observation(fresh_field=False), reward, bool(fallen), bool(at_limit), info
+
+    def _diverged(self) -> bool:
+        """Whether MuJoCo flagged a diverging simulation (and reset the state) since the last check."""
+        count = sum(int(self.data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
+        diverged, self._warnings = count > self._warnings, count
+        return diverged
+
+    def _field_obs(self) -> None:
+        r = self._reader
+        _, self._v_tgt = self.field.local_field(r.position, r.yaw, out=self._obs[:N_FIELD])
+
+    def _observation(self, fresh_field: bool = True):
+        if fresh_field:
+            self._field_obs()
+        if self.obs_as_dict:
+            return obs_to_dict(self._obs)
+        if self.observation_mode == "full":
+            return self._obs.astype(np.float32)
+        c = self._compact
+        c[:N_BODY] = self._obs[N_FIELD:]
+        c[N_BODY : N_BODY + 2] = self._obs[_FIELD_AT_PELVIS]
+        c[N_BODY + 2 : N_BODY + 4] = c[N_BODY : N_BODY + 2] - self._obs[N_FIELD + 3 : N_FIELD + 5]
+        return c.astype(np.float32)
+
+    def _info(self, terms: dict[str, float], new_footstep: bool) -> dict[str, Any]:
+        info = {f"reward_{k}": v for k, v in terms.items()}
+        info["reward_footstep"] = terms["footstep_duration"] + terms["footstep_velocity"] + terms["footstep_effort"]
+        q, v, r = self.data.qpos, self.data.qvel, self._reader
+        info.update(
+            footsteps=self.rewarder.n_footsteps,
+            new_footstep=new_footstep,
+            targets_reached=self.field.targets_reached,
+            pelvis_pos=np.array([q[r.q_pelvis[0]], -q[r.q_pelvis[2]], q[r.q_pelvis[1]]]),
+            pelvis_vel=np.array([v[r.v_pelvis[0]], -v[r.v_pelvis[2]], v[r.v_pelvis[1]]]),
+            v_tgt=self._v_tgt.copy(),
+        )
+        if self.difficulty > 0:
+            info["p_sink"] = self.field.p_sink.copy()
+        return info
+
+    def render(self):
+        """An RGB frame (``rgb_array``) or a refresh of the passive viewer (``human``)."""
+        return self._rendering.render()
+
+    def close(self) -> None:
+        self._rendering.close()
+
+
+class TimeLimitSync(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Registered outside ``TimeLimit``: sets the env's ``time_limit`` to ``gym.make``'s ``max_episode_steps``.
+
+    The registered default (``registered_limit``) never lengthens a difficulty's own limit, so
+    ``gym.make("L2MWalkAround-v0", difficulty=2)`` ends at 1000 steps and ``max_episode_steps=1000``
+    pays the time-limit reward at step 1000.
+
+    :param env: the ``TimeLimit``-wrapped env
+    :param registered_limit: the registration's ``max_episode_steps``
+    """
+
+    def __init__(self, env: gym.Env, registered_limit: int | None = None) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, registered_limit=registered_limit)
+        gym.Wrapper.__init__(self, env)
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        base = env.unwrapped
+        if limit is None or not isinstance(base, L2MWalkAroundEnv):
+            return
+        if limit == registered_limit:
+            base.time_limit = min(base.time_limit, limit)
+        else:
+            base.time_limit = limit
