@@ -31,7 +31,7 @@ class TestEpisodeCallback(BaseCallback):
     """Play one deterministic test episode every ``every_updates`` gradient updates and log it to a CSV.
 
     The first test runs at the start of training (0 updates), then each time the model's update count
-    reaches the next multiple of ``every_updates`` (checked after every environment step).
+    reaches the next multiple of ``every_updates`` (checked after every environment step and at the end).
 
     :param every_updates: K, gradient updates between two tests (the paper: 500)
     :param env: test environment (a ``gym.Env``, a ``VecEnv`` of one env, or a function returning either);
@@ -158,6 +158,9 @@ class TestEpisodeCallback(BaseCallback):
             print(f"Test episode after {updates} updates: reward {reward:.2f}, {steps} steps")
 
     def _on_training_end(self) -> None:
+        updates = int(getattr(self.model, "_n_updates", 0))
+        if self.test_env is not None and updates >= self._next_test:  # the updates of the last rollout
+            self.run_test(updates)
         if self.test_env is not None:
             self.test_env.close()
             self.test_env = None
