@@ -63,7 +63,7 @@ def muscle_constants(muscle: dict, mj_length: float | None = None) -> dict:
         "l_eq": l_eq,
         "fpmax": fpmax,
         "lengthrange": (slack_eff + r0 * lopt, slack_eff + r1 * lopt),
-        "vmax": muscle["max_contraction_velocity"],
+        "vmax": tuning.muscle_vmax(muscle["max_contraction_velocity"]),
     }
 
 

@@ -21,10 +21,11 @@ def passive_fl(lnorm, kpe: float = 5.0, e0: float = 0.6):
 
 
 def force_velocity(vnorm, af: float = 0.25, flen: float = 1.4):
-    """Thelen (isometric-activation) force-velocity multiplier, v in units of vmax (a = 1)."""
+    """Thelen force-velocity multiplier; v in units of the activation-scaled vmax (0.25 + 0.75 a) vmax."""
     v = np.asarray(vnorm, dtype=float)
     conc = (1 + v) / np.maximum(1 - v / af, 1e-9)
-    ecc = (1 + v * flen * (1 + 1 / af) / (flen - 1)) / (1 + v * (1 + 1 / af) / (flen - 1))
+    c = (2 + 2 / af) / (flen - 1)
+    ecc = (1 + c * v * flen) / (1 + c * v)
     return np.where(v <= 0, np.maximum(conc, 0.0), ecc)
 
 

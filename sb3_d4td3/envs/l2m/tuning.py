@@ -9,19 +9,24 @@ from __future__ import annotations
 import numpy as np
 
 # --- integration: the env holds each action for 0.01 s = round(0.01 / TIMESTEP) physics steps -------------------
-TIMESTEP = 0.005
+TIMESTEP = 0.0025
 INTEGRATOR = "implicitfast"
-CONE = "pyramidal"
+CONE = "elliptic"
 
-# --- contact (Hunt-Crossley in the original; MuJoCo soft constraints here, tuned in benchmarks/model_fidelity.py) --
+# --- contact: Hunt-Crossley F = (4/3) E sqrt(R) x^1.5 (1 + 1.5 c xdot) in the original. Here a soft-penalty use of
+# MuJoCo's constraints: impedance d << 1, so the force is (k_solref (d / dmax)^2 x + b d / dmax xdot) / ((1 - d) w)
+# (w = the foot's inverse weight): the d(x) profile of solimp bends the spring into x^1.5 (fitted per sphere radius
+# on 0.2-4 cm penetration), b matches the damping 1.5 c F at the reset pose, and impratio makes the friction a
+# viscous 0.8 F / (0.1 m/s) below the cone, like the original's regularised Coulomb friction.
 FRICTION = 0.8
-SOLREF_HEEL = (-20000.0, -300.0)
-SOLIMP_HEEL = (0.5, 0.95, 0.03, 0.5, 2.0)
-SOLREF_TOE = (-20000.0, -300.0)
-SOLIMP_TOE = (0.5, 0.95, 0.03, 0.5, 2.0)
+IMPRATIO = 6.0
+SOLREF_HEEL = (-3466.36, -109.0)
+SOLIMP_HEEL = (0.00501021, 0.01, 0.0521424, 0.05, 2.99743)
+SOLREF_TOE = (-2745.92, -100.0)
+SOLIMP_TOE = (0.00540766, 0.01, 0.0838775, 0.05, 3.94781)
 
 # --- knee translation equality constraints ---------------------------------------------------------------------
-EQ_SOL = 'solref="0.01 1"'
+EQ_SOL = 'solref="0.01 1" solimp="0.9999 0.9999 0.001 0.5 2"'
 
 # --- coordinate limit forces: K * step(x / 10 deg) * x, as three deadband springs (one with negative stiffness) ----
 LIMIT_STIFFNESS = 20.0 * 180.0 / np.pi  # N m / rad (20 N m / deg)
@@ -52,6 +57,22 @@ MUSCLE_RANGE = (0.4, 1.6)
 MUSCLE_LMIN = 0.0
 MUSCLE_LMAX = 2.08
 MUSCLE_FVMAX = 1.4  # Thelen's Flen
+# MuJoCo's force-velocity is (1 + v / vmax_mj)^2 when shortening; Thelen's is the Hill hyperbola (Af = 0.25) with
+# vmax = 15 lopt/s scaled by (0.25 + 0.75 a). vmax_mj is the least-squares match at this activation, over
+# shortening speeds up to 60% of Thelen's scaled vmax (see muscle_vmax)
+VMAX_FIT_ACTIVATION = 0.5
+
+
+def muscle_vmax(vmax_ref: float = 15.0, activation: float = VMAX_FIT_ACTIVATION, af: float = 0.25) -> float:
+    """MuJoCo ``vmax`` (in lopt/s) whose quadratic force-velocity best matches Thelen's at ``activation``."""
+    scaled = vmax_ref * (0.25 + 0.75 * activation)
+    v = np.linspace(-0.6 * scaled, 0.0, 200)
+    hill = (1 + v / scaled) / (1 - v / (scaled * af))
+    grid = np.linspace(0.5, vmax_ref, 2901)
+    err = [np.mean((np.clip(1 + v / g, 0, None) ** 2 - hill) ** 2) for g in grid]
+    return float(grid[int(np.argmin(err))])
+
+
 # quadriceps insertion (moving point in the original, a function of knee angle): a fixed tibia point (OpenSim
 # tibia frame x, y) plus a cylinder on the femur around which rect_fem and vasti wrap in flexion (centre in the
 # femur frame x, y; radius), fitted to the original's length and knee moment arm over -110..10 deg
