@@ -20,7 +20,7 @@ def register_envs() -> None:
             additional_wrappers=(
                 WrapperSpec(
                     "L2MTimeLimitSync",
-                    "sb3_d4td3.envs.l2m.env:TimeLimitSync",
+                    "sb3_d4td3.envs.l2m.wrappers:TimeLimitSync",
                     {"registered_limit": L2M_MAX_EPISODE_STEPS},
                 ),
             ),

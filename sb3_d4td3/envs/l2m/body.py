@@ -119,6 +119,6 @@ class BodyReader:
             (c * lx + s * ly) * w, (-s * lx + c * ly) * w, lz * w,
             c * vx + s * vy, -s * vx + c * vy,
         )  # fmt: skip
-        np.take(src, self._idx, out=out)
+        src.take(self._idx, out=out)
         out *= self._scale
         out += self._offset

@@ -15,7 +15,8 @@ Deliberate departures from the original:
 
 Time limit: ``time_limit`` (default 1000 steps at difficulties 0-2, 2500 at 3) truncates the episode and
 triggers the time-limit payment. ``gym.make(..., max_episode_steps=N)`` sets it to N (see
-:class:`TimeLimitSync`); when wrapping by hand in ``TimeLimit``, pass the same ``time_limit``.
+:class:`~sb3_d4td3.envs.l2m.wrappers.TimeLimitSync`); when wrapping by hand in ``TimeLimit``, pass the
+same ``time_limit``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ DIFFICULTIES = (0, 1, 2, 3)
 TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: 2500}
 OBSERVATION_MODES = ("full", "compact")
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
+_TO_GLOBAL = np.array([1.0, -1.0, 1.0])  # (tx, tz, ty) -> (x fwd, y left, z up)
 _FIELD_AT_PELVIS = [CENTRE, N_FIELD // 2 + CENTRE]  # v_tgt_field (fwd, left) at local (0, 0)
 INIT_POSE_FIELDS = (
     "v_fwd", "v_right", "pelvis_ty", "trunk_lean",
@@ -130,6 +132,7 @@ class L2MWalkAroundEnv(gym.Env):
         self._integrate = self._integrator()
         self._reader = BodyReader(self.model, l2m_model.muscle_params(self.model))
         jid = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j, _ in _POSE_JOINTS]
+        self._pos_idx, self._vel_idx = self._reader.q_pelvis[[0, 2, 1]], self._reader.v_pelvis[[0, 2, 1]]
         self._pose_q, self._pose_sign = self.model.jnt_qposadr[jid], np.array([s for _, s in _POSE_JOINTS])
         self.field = TargetField(self.difficulty, DT)
         self.rewarder = FootstepReward(reward_round, DT)
@@ -142,6 +145,8 @@ class L2MWalkAroundEnv(gym.Env):
         else:
             self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float32)
         self._obs = np.zeros(N_FIELD + N_BODY)
+        self._obs_field, self._obs_body = self._obs[:N_FIELD], self._obs[N_FIELD:]
+        self._q_height = int(self._reader.q_pelvis[1])
         self._compact = np.zeros(N_BODY + 4)
         self._elapsed = 0
         self._v_tgt = np.zeros(2)
@@ -193,7 +198,7 @@ class L2MWalkAroundEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         self._elapsed = 0
         self._warnings = 0
-        self._reader.read(self.data, self._obs[N_FIELD:])
+        self._reader.read(self.data, self._obs_body)
         self.field.reset(self.np_random, self._reader.position)
         self.rewarder.reset()
         self._rendering.reset()
@@ -204,16 +209,18 @@ class L2MWalkAroundEnv(gym.Env):
     def step(self, action: Any):
         """Hold the 22 excitations (clipped to [0, 1]) for 0.01 s."""
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.model.nu,):
-            raise ValueError(f"action must have shape ({self.model.nu},), got {a.shape}")
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"action must be finite values in [0, 1], got {action!r}")
-        np.clip(a, 0.0, 1.0, out=self.data.ctrl)
+        ctrl = self.data.ctrl
+        np.maximum(a, 0.0, out=ctrl)  # clip to [0, 1] (ufuncs: np.clip's wrapper costs microseconds)
+        np.minimum(ctrl, 1.0, out=ctrl)
         self._simulate()
         self._elapsed += 1
         reader = self._reader
-        reader.read(self.data, self._obs[N_FIELD:])
-        fallen = self.data.qpos[reader.q_pelvis[1]] < FALL_HEIGHT
+        reader.read(self.data, self._obs_body)
+        fallen = self.data.qpos[self._q_height] < FALL_HEIGHT
         at_limit = self._elapsed >= self.time_limit
         self._field_obs()  # v_tgt at the pelvis of the field being followed (before a target update)
         unstable = fallen and self._diverged()
@@ -238,7 +245,7 @@ class L2MWalkAroundEnv(gym.Env):
 
     def _field_obs(self) -> None:
         r = self._reader
-        _, self._v_tgt = self.field.local_field(r.position, r.yaw, out=self._obs[:N_FIELD])
+        _, self._v_tgt = self.field.local_field(r.position, r.yaw, out=self._obs_field)
 
     def _observation(self, fresh_field: bool = True):
         if fresh_field:
@@ -256,14 +263,13 @@ class L2MWalkAroundEnv(gym.Env):
     def _info(self, terms: dict[str, float], new_footstep: bool) -> dict[str, Any]:
         info = {f"reward_{k}": v for k, v in terms.items()}
         info["reward_footstep"] = terms["footstep_duration"] + terms["footstep_velocity"] + terms["footstep_effort"]
-        q, v, r = self.data.qpos, self.data.qvel, self._reader
         info.update(
             footsteps=self.rewarder.n_footsteps,
             new_footstep=new_footstep,
             targets_reached=self.field.targets_reached,
-            pelvis_pos=np.array([q[r.q_pelvis[0]], -q[r.q_pelvis[2]], q[r.q_pelvis[1]]]),
-            pelvis_vel=np.array([v[r.v_pelvis[0]], -v[r.v_pelvis[2]], v[r.v_pelvis[1]]]),
-            v_tgt=self._v_tgt.copy(),
+            pelvis_pos=self.data.qpos[self._pos_idx] * _TO_GLOBAL,  # (x fwd, y left, z up)
+            pelvis_vel=self.data.qvel[self._vel_idx] * _TO_GLOBAL,
+            v_tgt=self._v_tgt,
         )
         if self.difficulty > 0:
             info["p_sink"] = self.field.p_sink.copy()
@@ -275,27 +281,3 @@ class L2MWalkAroundEnv(gym.Env):
 
     def close(self) -> None:
         self._rendering.close()
-
-
-class TimeLimitSync(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Registered outside ``TimeLimit``: sets the env's ``time_limit`` to ``gym.make``'s ``max_episode_steps``.
-
-    The registered default (``registered_limit``) never lengthens a difficulty's own limit, so
-    ``gym.make("L2MWalkAround-v0", difficulty=2)`` ends at 1000 steps and ``max_episode_steps=1000``
-    pays the time-limit reward at step 1000.
-
-    :param env: the ``TimeLimit``-wrapped env
-    :param registered_limit: the registration's ``max_episode_steps``
-    """
-
-    def __init__(self, env: gym.Env, registered_limit: int | None = None) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, registered_limit=registered_limit)
-        gym.Wrapper.__init__(self, env)
-        limit = env.spec.max_episode_steps if env.spec is not None else None
-        base = env.unwrapped
-        if limit is None or not isinstance(base, L2MWalkAroundEnv):
-            return
-        if limit == registered_limit:
-            base.time_limit = min(base.time_limit, limit)
-        else:
-            base.time_limit = limit

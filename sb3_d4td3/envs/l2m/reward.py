@@ -12,9 +12,8 @@ Round 1 pays ``10 + 10 dt_sum`` at the time limit if not fallen.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-
-import numpy as np
 
 BODY_WEIGHT = 75.1646 * 9.80665  # N, the original's MASS * G
 CONTACT_THRESHOLD = 0.05 * BODY_WEIGHT  # N of upward ground force on a foot
@@ -46,7 +45,7 @@ class FootstepReward:
     contact: list[bool] = field(default_factory=lambda: [True, True])
     del_t: float = 0.0
     effort: float = 0.0
-    del_v: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    del_v: list[float] = field(default_factory=lambda: [0.0, 0.0])
 
     def __post_init__(self) -> None:
         if self.reward_round not in W_VEL:
@@ -60,7 +59,7 @@ class FootstepReward:
 
     def _clear(self) -> None:
         self.del_t = self.effort = 0.0
-        self.del_v = np.zeros(2)
+        self.del_v = [0.0, 0.0]
 
     def _payment(self) -> tuple[float, float, float]:
         return (
@@ -73,8 +72,8 @@ class FootstepReward:
         self,
         foot_up_force: tuple[float, float],
         activation_sq_sum: float,
-        v_pelvis: np.ndarray,
-        v_tgt: np.ndarray,
+        v_pelvis: Sequence[float],
+        v_tgt: Sequence[float],
         target_reached: bool = False,
         fallen: bool = False,
         time_limit: bool = False,
@@ -83,8 +82,8 @@ class FootstepReward:
 
         :param foot_up_force: upward ground force on the right and left foot (N)
         :param activation_sq_sum: sum over the 22 muscles of activation squared
-        :param v_pelvis: pelvis horizontal velocity (2,), global frame
-        :param v_tgt: target velocity at the pelvis (2,), global frame
+        :param v_pelvis: pelvis horizontal velocity (x, y), global frame
+        :param v_tgt: target velocity at the pelvis (x, y), global frame
         :param target_reached: a target was reached at this step
         :param fallen: the episode terminates at this step
         :param time_limit: this step is the episode's last by its time limit
@@ -92,11 +91,13 @@ class FootstepReward:
         """
         terms = dict.fromkeys(REWARD_TERMS, 0.0)
         terms["alive"] = ALIVE
-        self.effort += activation_sq_sum * self.dt
-        self.del_t += self.dt
-        self.del_v += (np.asarray(v_pelvis) - np.asarray(v_tgt)) * self.dt
+        dt = self.dt
+        self.effort += activation_sq_sum * dt
+        self.del_t += dt
+        self.del_v[0] += (float(v_pelvis[0]) - float(v_tgt[0])) * dt
+        self.del_v[1] += (float(v_pelvis[1]) - float(v_tgt[1])) * dt
 
-        contact = [foot_up_force[0] > CONTACT_THRESHOLD, foot_up_force[1] > CONTACT_THRESHOLD]
+        contact = [bool(foot_up_force[0] > CONTACT_THRESHOLD), bool(foot_up_force[1] > CONTACT_THRESHOLD)]
         new = (contact[0] and not self.contact[0]) or (contact[1] and not self.contact[1])
         self.contact = contact
         step_del_t = self.del_t

@@ -84,26 +84,28 @@ class _Interpolator:
 
     def __init__(self, n: int) -> None:
         self.i = np.empty((n, 2), np.intp)
-        self.t = np.empty((n, 3))
+        self.k = np.empty(n, np.intp)
+        self.t = np.empty((n, 2))
         self.g = np.empty((n, 8))
         self.tmp = np.empty((n, 2))
         self.stride = np.array([MAP_N, 1])
+        self.tx, self.ty = self.t[:, 0:1], self.t[:, 1:2]
+        self.c = [self.g[:, 2 * j : 2 * j + 2] for j in range(4)]
 
     def __call__(self, coef: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Values at fractional node indices ``u`` (n, 2) (overwritten), clamped to the map, into ``out`` (n, 2)."""
-        i, t, g, tmp = self.i, self.t, self.g, self.tmp
+        i, t, tmp, (c0, c1, c2, c3) = self.i, self.t, self.tmp, self.c
         np.maximum(u, 0.0, out=u)
         np.minimum(u, MAP_N - 1.0, out=u)
         np.copyto(i, u, casting="unsafe")  # floor, as u >= 0
         np.minimum(i, MAP_N - 2, out=i)
-        np.subtract(u, i, out=t[:, :2])
-        np.multiply(t[:, 0], t[:, 1], out=t[:, 2])
-        np.take(coef, i @ self.stride, axis=0, out=g)
-        np.multiply(g[:, 2:4], t[:, 0:1], out=out)
-        out += g[:, 0:2]
-        np.multiply(g[:, 4:6], t[:, 1:2], out=tmp)
-        out += tmp
-        np.multiply(g[:, 6:8], t[:, 2:3], out=tmp)
+        np.subtract(u, i, out=t)
+        coef.take(np.matmul(i, self.stride, out=self.k), axis=0, out=self.g)
+        np.multiply(c3, self.tx, out=tmp)  # c0 + c1 tx + ty (c2 + c3 tx)
+        tmp += c2
+        tmp *= self.ty
+        np.multiply(c1, self.tx, out=out)
+        out += c0
         out += tmp
         return out
 
@@ -152,6 +154,9 @@ class TargetField:
         self._v = np.empty_like(LOCAL_GRID)
         self._grid = LOCAL_GRID * (1.0 / MAP_SPACING)
         self._interp = _Interpolator(len(LOCAL_GRID))
+        self._rot = np.eye(2)
+        self._out: np.ndarray | None = None
+        self._out_t = np.empty((2, len(LOCAL_GRID))).T
 
     def reset(self, rng: np.random.Generator, position: np.ndarray | None = None) -> None:
         """Start an episode: the first sink is placed from the agent at ``position`` (default origin).
@@ -198,13 +203,18 @@ class TargetField:
         :return: ``(field, v_pelvis)``: field (2, 11, 11) in the heading frame, [component, i_x, i_y]
             (a view of ``out`` when given); v_pelvis (2,), the global velocity at ``position``
         """
-        rot = rotation(yaw)
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = self._rot
+        rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1] = c, -s, s, c
         u = np.matmul(self._grid, rot.T, out=self._u)  # fractional node indices of R(yaw) local + p
-        u += (np.asarray(position) - self.lower) * (1.0 / MAP_SPACING)
+        u += (position - self.lower) * (1.0 / MAP_SPACING)
         v = self._interp(self._coef, u, self._v)
-        field = np.empty(2 * len(LOCAL_GRID)) if out is None else out
-        np.matmul(v, rot, out=field.reshape(2, -1).T)  # R(-yaw) v, component-major
-        return field.reshape(2, GRID_N, GRID_N), v[CENTRE].copy()
+        if out is None:
+            out = np.empty(2 * len(LOCAL_GRID))
+        if out is not self._out:  # cache the (121, 2) component-major view of the output buffer
+            self._out, self._out_t = out, out.reshape(2, -1).T
+        np.matmul(v, rot, out=self._out_t)  # R(-yaw) v
+        return out.reshape(2, GRID_N, GRID_N), v[CENTRE].copy()
 
     def update(self, position: np.ndarray, rng: np.random.Generator) -> bool:
         """Advance the dwell timer by ``dt`` with the agent at ``position``; place a new sink when reached.

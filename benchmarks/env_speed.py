@@ -1,0 +1,146 @@
+"""L2MWalkAround-v0 speed: env steps/s against raw ``mj_step`` and against the original's 13 steps/CPU-s.
+
+``python -m benchmarks.env_speed`` (``--quick`` for a short smoke run). Measures, in one process:
+
+- raw MuJoCo: ``mj_step`` of the env's model over the same 0.01 s per step, random excitations, reset on a fall;
+- the env (unwrapped, and through ``gym.make`` with its wrappers) with random actions, resets included;
+- the parts of an env step (target field, body readout);
+- ``SubprocVecEnv`` throughput with 1, 2, 4 and 22 workers (bounded by the machine's cores).
+
+Writes ``benchmarks/results/env_speed.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+import sb3_d4td3  # noqa: F401  (registers the env)
+from benchmarks.common import time_per_call, write_results
+from sb3_d4td3.envs.l2m.env import FALL_HEIGHT, L2MWalkAroundEnv
+
+ORIGINAL_STEPS_PER_S = 13.0  # osim-rl L2M2019Env on OpenSim, per CPU-second (reference README)
+TARGET_OVERHEAD = 1.3
+TARGET_SPEEDUP = 100.0
+
+
+def _actions(n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, 22)).astype(np.float32)
+
+
+def raw_steps_per_s(env: L2MWalkAroundEnv, actions: np.ndarray) -> float:
+    """Raw ``mj_step`` of the env's model, ``n_substeps`` per action, reset to the keyframe on a fall."""
+    m, d, n, key = env.model, mujoco.MjData(env.model), env.n_substeps, env._key
+    mujoco.mj_resetDataKeyframe(m, d, key)
+    start = time.perf_counter()
+    for a in actions:
+        d.ctrl[:] = a
+        mujoco.mj_step(m, d, n)
+        if d.qpos[1] < FALL_HEIGHT:
+            mujoco.mj_resetDataKeyframe(m, d, key)
+    return len(actions) / (time.perf_counter() - start)
+
+
+def env_steps_per_s(env: gym.Env, actions: np.ndarray) -> tuple[float, int]:
+    """Random-action env steps per second, resets included; also the number of episodes."""
+    env.reset(seed=0)
+    episodes = 0
+    start = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    return len(actions) / (time.perf_counter() - start), episodes
+
+
+def vec_steps_per_s(n_envs: int, seconds: float) -> float:
+    """Total env steps per second of a SubprocVecEnv of ``n_envs`` workers with random actions."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    venv = make_vec_env("L2MWalkAround-v0", n_envs=n_envs, seed=0, vec_env_cls=SubprocVecEnv)
+    try:
+        venv.reset()
+        rng = np.random.default_rng(0)
+        for _ in range(10):  # warm up
+            venv.step(rng.uniform(0, 1, (n_envs, 22)).astype(np.float32))
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            venv.step(rng.uniform(0, 1, (n_envs, 22)).astype(np.float32))
+            steps += n_envs
+        return steps / (time.perf_counter() - start)
+    finally:
+        venv.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short run (smoke test), 1 and 2 workers only")
+    args = parser.parse_args(argv)
+    n_steps, repeats = (2_000, 1) if args.quick else (10_000, 5)
+    workers, seconds = ((1, 2), 1.0) if args.quick else ((1, 2, 4, 22), 5.0)
+
+    env = L2MWalkAroundEnv()
+    wrapped = gym.make("L2MWalkAround-v0")
+    actions = _actions(n_steps)
+    raw, ours, made, episodes = [], [], [], 0
+    for _ in range(repeats):  # interleaved, so that load changes hit every variant alike
+        raw.append(raw_steps_per_s(env, actions))
+        rate, episodes = env_steps_per_s(env, actions)
+        ours.append(rate)
+        made.append(env_steps_per_s(wrapped, actions)[0])
+    raw_rate, env_rate, make_rate = (float(np.median(x)) for x in (raw, ours, made))
+
+    env.reset(seed=0)
+    r = env._reader
+    parts_us = {
+        "target_field": 1e6 * time_per_call(lambda: env.field.local_field(r.position, r.yaw, out=env._obs[:242]), 2000),
+        "body_readout": 1e6 * time_per_call(lambda: r.read(env.data, env._obs[242:]), 2000),
+        "mj_step_x_substeps": 1e6 / raw_rate,
+    }
+    vec = {n: vec_steps_per_s(n, seconds) for n in workers}
+
+    overhead = raw_rate / env_rate
+    data = {
+        "n_steps": n_steps,
+        "repeats": repeats,
+        "episodes_per_run": episodes,
+        "n_substeps": env.n_substeps,
+        "timestep": env.model.opt.timestep,
+        "raw_mj_step_steps_per_s": raw_rate,
+        "env_steps_per_s": env_rate,
+        "gym_make_steps_per_s": make_rate,
+        "overhead_vs_raw": overhead,
+        "overhead_target": TARGET_OVERHEAD,
+        "speedup_vs_original": env_rate / ORIGINAL_STEPS_PER_S,
+        "speedup_target": TARGET_SPEEDUP,
+        "original_steps_per_s": ORIGINAL_STEPS_PER_S,
+        "parts_us_per_step": parts_us,
+        "subproc_vec_env_steps_per_s": {str(n): v for n, v in vec.items()},
+    }
+    rows = [
+        "| measure | value | target |",
+        "|---|---|---|",
+        f"| raw `mj_step` ({env.n_substeps} x {env.model.opt.timestep * 1e3:g} ms per 0.01 s) | {raw_rate:,.0f} steps/s | |",
+        f"| `L2MWalkAroundEnv` (random actions, resets included) | {env_rate:,.0f} steps/s | >= 1,500 |",
+        f"| `gym.make('L2MWalkAround-v0')` (with wrappers) | {make_rate:,.0f} steps/s | |",
+        f"| env time / raw `mj_step` time | {overhead:.2f}x | <= {TARGET_OVERHEAD}x |",
+        f"| env vs the original (13 steps/CPU-s) | {env_rate / ORIGINAL_STEPS_PER_S:,.0f}x | >= {TARGET_SPEEDUP:.0f}x |",
+        f"| per step: target field / body readout | {parts_us['target_field']:.1f} / {parts_us['body_readout']:.1f} us | |",
+    ]
+    rows += [f"| SubprocVecEnv, {n} worker{'s' * (n > 1)} | {v:,.0f} steps/s | |" for n, v in vec.items()]
+    table = "# L2MWalkAround-v0 speed (one core per process)\n\n" + "\n".join(rows)
+    table += f"\n\nMedian of {repeats} interleaved runs of {n_steps} random-action steps ({episodes} episodes each)."
+    write_results("env_speed_quick" if args.quick else "env_speed", data, table)
+
+
+if __name__ == "__main__":
+    main()
