@@ -93,7 +93,10 @@ def _knee_wrap(side: str) -> list[str]:
     ]
 
 
-def _leg(params: dict, side: str) -> list[str]:
+def _leg(params: dict, side: str, first: dict | None) -> list[str]:
+    def lim(joint: str) -> str:
+        return _limit(params, joint, first)
+
     hip = params["joints"][f"hip_{side}"]
     add_axis = os2mj(next(t["axis"] for t in hip["spatial_transform"] if t["axis_name"] == "rotation2"))
     flex_axis = os2mj(next(t["axis"] for t in hip["spatial_transform"] if t["axis_name"] == "rotation1"))
@@ -108,8 +111,8 @@ def _leg(params: dict, side: str) -> list[str]:
     return [
         f'<body name="femur_{side}" pos="{f(os2mj(hip["location_in_parent"]))}">',
         _inertial(b[f"femur_{side}"]),
-        f'<joint name="hip_flexion_{side}" axis="{f(flex_axis)}"/>',
-        f'<joint name="hip_adduction_{side}" axis="{f(add_axis)}"/>',
+        f'<joint name="hip_flexion_{side}" axis="{f(flex_axis)}"{lim(f"hip_flexion_{side}")}/>',
+        f'<joint name="hip_adduction_{side}" axis="{f(add_axis)}"{lim(f"hip_adduction_{side}")}/>',
         f'<geom class="bone" fromto="0 0 0 {f(knee0)}" size="0.045"/>',
         *_knee_wrap(side),
         *_sites(params, (f"femur_{side}",)),
@@ -117,12 +120,12 @@ def _leg(params: dict, side: str) -> list[str]:
         _inertial(b[f"tibia_{side}"]),
         f'<joint name="knee_tx_{side}" type="slide" axis="1 0 0" class="knee_slide"/>',
         f'<joint name="knee_ty_{side}" type="slide" axis="0 0 1" class="knee_slide"/>',
-        f'<joint name="knee_angle_{side}" axis="{f(knee_axis)}"/>',
+        f'<joint name="knee_angle_{side}" axis="{f(knee_axis)}"{lim(f"knee_angle_{side}")}/>',
         f'<geom class="bone" fromto="0 0 0 {f(ankle)}" size="0.035"/>',
         *_sites(params, (f"tibia_{side}",)),
         f'<body name="foot_{side}" pos="{f(ankle)}">',
         _foot_inertial(params, side),
-        f'<joint name="ankle_angle_{side}" axis="{f(ankle_axis)}"/>',
+        f'<joint name="ankle_angle_{side}" axis="{f(ankle_axis)}"{lim(f"ankle_angle_{side}")}/>',
         f'<geom class="bone" type="box" pos="{f(0.06, toes[1] / 2, -0.03)}" size="0.1 0.04 0.02"/>',
         *_contact_spheres(params, side),
         *_sites(params, (f"foot_{side}",)),
@@ -164,11 +167,36 @@ def build_xml(params: dict) -> str:
     model = mujoco.MjModel.from_xml_string(_build_xml(params, None))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)  # qpos0 is the default pose (pelvis height does not change lengths)
-    lengths = {name: float(data.ten_length[i]) for i, name in enumerate(params["actuator_order"])}
-    return _build_xml(params, lengths)
+    first = {
+        "lengths": {name: float(data.ten_length[i]) for i, name in enumerate(params["actuator_order"])},
+        "invweight": {model.joint(j).name: float(model.dof_invweight0[model.jnt_dofadr[j]]) for j in range(model.njnt)},
+    }
+    return _build_xml(params, first)
 
 
-def _build_xml(params: dict, mj_lengths: dict[str, float] | None) -> str:
+def _limit(params: dict, joint: str, first: dict | None) -> str:
+    """Joint-limit attributes carrying the damping part of the original's coordinate limit force.
+
+    The stiffness part is exact in passive deadband springs (see muscles_mjcf.limit_springs). Here a soft-penalty
+    limit constraint (impedance d <= dmax << 1, no stiffness) gives a one-sided damping d / dmax * D that ramps in
+    over the 10 deg transition like the original's D * step(x / 10 deg): solref damping b = D (1 - dmax) w, w being
+    the joint's inverse inertia (dof_invweight0, from the first compilation).
+    """
+    lim = next((c for c in params["coordinate_limit_forces"] if c["coordinate"] == joint), None)
+    if lim is None:
+        return ""
+    w = 1.0 if first is None else first["invweight"][joint]
+    dmax = tuning.LIMIT_DMAX
+    b = lim["damping_Nms_per_deg"] * 180.0 / np.pi * (1.0 - dmax) * w
+    lo, hi = np.deg2rad([lim["lower_limit_deg"], lim["upper_limit_deg"]])
+    width = np.deg2rad(lim["transition_deg"])
+    return (
+        f' limited="true" range="{f(lo, hi)}" solreflimit="{f(-tuning.LIMIT_K_EPS, -b)}" '
+        f'solimplimit="{f(1e-4, dmax, width, 0.5, tuning.LIMIT_IMP_POWER)}"'
+    )
+
+
+def _build_xml(params: dict, first: dict | None) -> str:
     t = tuning
     cx, cy, _ = knee_polycoef(params, "r")
     cxl, cyl, _ = knee_polycoef(params, "l")
@@ -211,8 +239,8 @@ def _build_xml(params: dict, mj_lengths: dict[str, float] | None) -> str:
         '      <geom class="bone" type="ellipsoid" pos="-0.07 0 0" size="0.08 0.14 0.07"/>',
         *("      " + s for s in _sites(params, ("pelvis",))),
         *("      " + s for s in _torso(params)),
-        *("      " + s for s in _leg(params, "r")),
-        *("      " + s for s in _leg(params, "l")),
+        *("      " + s for s in _leg(params, "r", first)),
+        *("      " + s for s in _leg(params, "l", first)),
         "    </body>",
         "  </worldbody>",
         "  <equality>",
@@ -221,7 +249,7 @@ def _build_xml(params: dict, mj_lengths: dict[str, float] | None) -> str:
         f'    <joint name="knee_tx_l_coupling" joint1="knee_tx_l" joint2="knee_angle_l" polycoef="{f(cxl)}" {t.EQ_SOL}/>',
         f'    <joint name="knee_ty_l_coupling" joint1="knee_ty_l" joint2="knee_angle_l" polycoef="{f(cyl)}" {t.EQ_SOL}/>',
         "  </equality>",
-        *muscle_xml(params, f, mj_lengths),
+        *muscle_xml(params, f, None if first is None else first["lengths"]),
         "  <sensor>",  # net force of each foot on the floor (body1 = foot: the force on the floor), global frame
         '    <contact name="ground_force_r" body1="foot_r" geom2="floor" data="force" reduce="netforce" num="1"/>',
         '    <contact name="ground_force_l" body1="foot_l" geom2="floor" data="force" reduce="netforce" num="1"/>',

@@ -159,3 +159,39 @@ def limit_torque_table(params: dict, model: mujoco.MjModel, joint: str = "knee_a
         mujoco.mj_passive(model, data)
         rows.append((x, ref, float(data.qfrc_spring[model.joint(joint).dofadr[0]])))
     return rows
+
+
+def hunt_crossley(params: dict, radius: float, penetration, rate=0.0):
+    """The original's normal force (N) of one sphere: (4/3) E sqrt(R) x^1.5 (1 + 1.5 c xdot)."""
+    x = np.maximum(np.asarray(penetration, dtype=float), 0.0)
+    c = params["contact"]
+    return 4.0 / 3.0 * c["E_eff"] * np.sqrt(radius) * x**1.5 * (1 + 1.5 * c["c"] * np.asarray(rate))
+
+
+def static_contact_curve(model: mujoco.MjModel, penetrations) -> dict[str, np.ndarray]:
+    """MuJoCo's force at rest (N) of the right heel and toe1 spheres at given heel penetrations (m).
+
+    At rest each soft constraint's force is aref / R (k * imp * |pos| / R for the normal row): the force the contact
+    settles to at that penetration, independent of what else acts on the body.
+    """
+    data = mujoco.MjData(model)
+    key = model.key(mjmodel.INIT_KEYFRAME)
+    out = {"heel": [], "heel_x": [], "toe": [], "toe_x": []}
+    heel0 = None
+    for x in penetrations:
+        mujoco.mj_resetDataKeyframe(model, data, key.id)
+        mujoco.mj_forward(model, data)
+        if heel0 is None:
+            heel0 = -min(data.contact[i].dist for i in range(data.ncon) if model.geom(data.contact[i].geom2).name == "heel_r")
+        data.qpos[model.joint("pelvis_ty").qposadr[0]] = key.qpos[1] + heel0 - x
+        mujoco.mj_forward(model, data)
+        for i in range(data.ncon):
+            con = data.contact[i]
+            name = model.geom(con.geom2).name
+            if name in ("heel_r", "toe1_r"):
+                r = con.efc_address
+                force = data.efc_KBIP[r, 0] * data.efc_KBIP[r, 2] * (-data.efc_pos[r]) / data.efc_R[r]
+                kind = name[:4].rstrip("1_")
+                out[kind].append(float(force))
+                out[kind + "_x"].append(float(-con.dist))
+    return {k: np.asarray(v) for k, v in out.items()}

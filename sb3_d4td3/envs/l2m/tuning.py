@@ -26,12 +26,16 @@ SOLREF_TOE = (-2745.92, -100.0)
 SOLIMP_TOE = (0.00540766, 0.01, 0.0838775, 0.05, 3.94781)
 
 # --- knee translation equality constraints ---------------------------------------------------------------------
-EQ_SOL = 'solref="0.01 1" solimp="0.9999 0.9999 0.001 0.5 2"'
+EQ_SOL = 'solref="0.005 1" solimp="0.9999 0.9999 0.001 0.5 2"'
 
 # --- coordinate limit forces: K * step(x / 10 deg) * x, as three deadband springs (one with negative stiffness) ----
 LIMIT_STIFFNESS = 20.0 * 180.0 / np.pi  # N m / rad (20 N m / deg)
 LIMIT_DAMPING = 0.25 * 180.0 / np.pi  # N m s / rad (0.25 N m s / deg)
 LIMIT_OFFSETS_DEG = (2.22, 4.43, 8.78)
+# the damping part: a soft-penalty joint limit (no stiffness) whose impedance ramps up over the transition
+LIMIT_DMAX = 0.01
+LIMIT_K_EPS = 1e-9  # direct solref needs a non-positive stiffness entry; effectively zero
+LIMIT_IMP_POWER = 3.0
 
 
 def limit_spring_fractions(offsets_deg=LIMIT_OFFSETS_DEG, transition_deg: float = 10.0) -> np.ndarray:

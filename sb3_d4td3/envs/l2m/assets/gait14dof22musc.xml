@@ -51,8 +51,8 @@
       </body>
       <body name="femur_r" pos="-0.0707 -0.0835 -0.0661">
       <inertial pos="0 0 -0.17" mass="9.3014" diaginertia="0.1339 0.1412 0.0351"/>
-      <joint name="hip_flexion_r" axis="0 -1 0"/>
-      <joint name="hip_adduction_r" axis="1 0 0"/>
+      <joint name="hip_flexion_r" axis="0 -1 0" limited="true" range="-0.523598776 2.0943951" solreflimit="-1e-09 -59.3788237" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
+      <joint name="hip_adduction_r" axis="1 0 0" limited="true" range="-0.698131701 0.523598776" solreflimit="-1e-09 -13.5250058" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" fromto="0 0 0 -0.00449985652 0 -0.395820696" size="0.045"/>
       <geom name="knee_wrap_r" type="cylinder" pos="-0.00364 0 -0.38216" zaxis="0 1 0" size="0.02 0.05" class="wrap"/>
       <site name="knee_wrap_r_side" pos="0.03636 0 -0.38216" class="path"/>
@@ -71,7 +71,7 @@
       <inertial pos="0 0 -0.1867" mass="3.7075" diaginertia="0.0504 0.0511 0.0051"/>
       <joint name="knee_tx_r" type="slide" axis="1 0 0" class="knee_slide"/>
       <joint name="knee_ty_r" type="slide" axis="0 0 1" class="knee_slide"/>
-      <joint name="knee_angle_r" axis="0 -1 0"/>
+      <joint name="knee_angle_r" axis="0 -1 0" limited="true" range="-2.44346095 0" solreflimit="-1e-09 -169.113495" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" fromto="0 0 0 0 0 -0.43" size="0.035"/>
       <site name="semimem_r-P2" pos="-0.0348 0.01891 -0.03519" class="path"/>
       <site name="semimem_r-P3" pos="-0.027 0.01957 -0.04771" class="path"/>
@@ -84,7 +84,7 @@
       <site name="tib_ant_r-P2" pos="0.0329 0.0177 -0.3951" class="path"/>
       <body name="foot_r" pos="0 0 -0.43">
       <inertial pos="0.0636386812 -0.00514419763 -0.0147819929" mass="1.5666" fullinertia="0.00270073821 0.0081547516 0.00795921495 -0.000308781061 0.000644790935 7.06913472e-05"/>
-      <joint name="ankle_angle_r" axis="0 -1 0"/>
+      <joint name="ankle_angle_r" axis="0 -1 0" limited="true" range="-0.698131701 0.34906585" solreflimit="-1e-09 -1313.97006" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" type="box" pos="0.06 -0.0045 -0.03" size="0.1 0.04 0.02"/>
       <geom name="heel_r" class="heel" pos="-0.01877 -0.00792 -0.02195" size="0.05"/>
       <geom name="toe1_r" class="toe" pos="0.15003 0.017 -0.04895" size="0.025"/>
@@ -97,8 +97,8 @@
       </body>
       <body name="femur_l" pos="-0.0707 0.0835 -0.0661">
       <inertial pos="0 0 -0.17" mass="9.3014" diaginertia="0.1339 0.1412 0.0351"/>
-      <joint name="hip_flexion_l" axis="0 -1 0"/>
-      <joint name="hip_adduction_l" axis="-1 0 0"/>
+      <joint name="hip_flexion_l" axis="0 -1 0" limited="true" range="-0.523598776 2.0943951" solreflimit="-1e-09 -59.3788237" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
+      <joint name="hip_adduction_l" axis="-1 0 0" limited="true" range="-0.698131701 0.523598776" solreflimit="-1e-09 -13.5250058" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" fromto="0 0 0 -0.00449985652 0 -0.395820696" size="0.045"/>
       <geom name="knee_wrap_l" type="cylinder" pos="-0.00364 0 -0.38216" zaxis="0 1 0" size="0.02 0.05" class="wrap"/>
       <site name="knee_wrap_l_side" pos="0.03636 0 -0.38216" class="path"/>
@@ -117,7 +117,7 @@
       <inertial pos="0 0 -0.1867" mass="3.7075" diaginertia="0.0504 0.0511 0.0051"/>
       <joint name="knee_tx_l" type="slide" axis="1 0 0" class="knee_slide"/>
       <joint name="knee_ty_l" type="slide" axis="0 0 1" class="knee_slide"/>
-      <joint name="knee_angle_l" axis="0 -1 0"/>
+      <joint name="knee_angle_l" axis="0 -1 0" limited="true" range="-2.44346095 0" solreflimit="-1e-09 -169.113495" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" fromto="0 0 0 0 0 -0.43" size="0.035"/>
       <site name="semimem_l-P2" pos="-0.0348 -0.01891 -0.03519" class="path"/>
       <site name="semimem_l-P3" pos="-0.027 -0.01957 -0.04771" class="path"/>
@@ -130,7 +130,7 @@
       <site name="tib_ant_l-P2" pos="0.0329 -0.0177 -0.3951" class="path"/>
       <body name="foot_l" pos="0 0 -0.43">
       <inertial pos="0.0636386812 0.00514419763 -0.0147819929" mass="1.5666" fullinertia="0.00270073821 0.0081547516 0.00795921495 0.000308781061 0.000644790935 -7.06913472e-05"/>
-      <joint name="ankle_angle_l" axis="0 -1 0"/>
+      <joint name="ankle_angle_l" axis="0 -1 0" limited="true" range="-0.698131701 0.34906585" solreflimit="-1e-09 -1313.97006" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" type="box" pos="0.06 0.0045 -0.03" size="0.1 0.04 0.02"/>
       <geom name="heel_l" class="heel" pos="-0.01877 0.00792 -0.02195" size="0.05"/>
       <geom name="toe1_l" class="toe" pos="0.15003 0.035 -0.04895" size="0.025"/>
@@ -144,10 +144,10 @@
     </body>
   </worldbody>
   <equality>
-    <joint name="knee_tx_r_coupling" joint1="knee_tx_r" joint2="knee_angle_r" polycoef="0 -0.0079440329 0.00691469632 0.00765266934 0.00128972377" solref="0.01 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
-    <joint name="knee_ty_r_coupling" joint1="knee_ty_r" joint2="knee_angle_r" polycoef="0 0.00322391595 -0.00530748894 0.00112671393 0.000712748571" solref="0.01 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
-    <joint name="knee_tx_l_coupling" joint1="knee_tx_l" joint2="knee_angle_l" polycoef="0 -0.0079440329 0.00691469632 0.00765266934 0.00128972377" solref="0.01 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
-    <joint name="knee_ty_l_coupling" joint1="knee_ty_l" joint2="knee_angle_l" polycoef="0 0.00322391595 -0.00530748894 0.00112671393 0.000712748571" solref="0.01 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
+    <joint name="knee_tx_r_coupling" joint1="knee_tx_r" joint2="knee_angle_r" polycoef="0 -0.0079440329 0.00691469632 0.00765266934 0.00128972377" solref="0.005 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
+    <joint name="knee_ty_r_coupling" joint1="knee_ty_r" joint2="knee_angle_r" polycoef="0 0.00322391595 -0.00530748894 0.00112671393 0.000712748571" solref="0.005 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
+    <joint name="knee_tx_l_coupling" joint1="knee_tx_l" joint2="knee_angle_l" polycoef="0 -0.0079440329 0.00691469632 0.00765266934 0.00128972377" solref="0.005 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
+    <joint name="knee_ty_l_coupling" joint1="knee_ty_l" joint2="knee_angle_l" polycoef="0 0.00322391595 -0.00530748894 0.00112671393 0.000712748571" solref="0.005 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
   </equality>
   <tendon>
     <spatial name="abd_r" width="0.005" rgba=".7 .1 .1 1">
