@@ -172,3 +172,30 @@ def test_pelvis_height_tracks_original_first_30_steps(model, rollouts, name):
     out = fidelity.replay(model, rollouts[f"{name}_action"], n_steps=30)
     deviation = np.abs(out["pelvis_ty"] - rollouts[f"{name}_pelvis_ty"][:31])
     assert deviation.max() < 0.05, deviation.max()
+
+
+def _rot(axis: str, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return {
+        "x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+        "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+        "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+    }[axis]
+
+
+def test_joint_composition_matches_opensim_custom_joints(model, params):
+    """Pelvis and hip orientations equal OpenSim's body-fixed rotation1-2-3 sequences (z, x, y in OpenSim axes),
+    and the pelvis translations stay along the ground axes whatever the rotations."""
+    p = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # OpenSim -> MuJoCo
+    coords = {"pelvis_tilt": 0.4, "pelvis_list": -0.3, "pelvis_rotation": 0.7, "pelvis_tx": 0.2, "pelvis_tz": 0.1}
+    coords |= {"hip_flexion_r": 0.5, "hip_adduction_r": 0.25, "hip_flexion_l": -0.2, "hip_adduction_l": 0.3}
+    data = mujoco.MjData(model)
+    fidelity.set_pose(model, data, coords, params)
+    r_pelvis = _rot("z", 0.4) @ _rot("x", -0.3) @ _rot("y", 0.7)
+    np.testing.assert_allclose(data.xmat[model.body("pelvis").id].reshape(3, 3), p @ r_pelvis @ p.T, atol=1e-12)
+    np.testing.assert_allclose(data.xpos[model.body("pelvis").id], p @ [0.2, 0.94, 0.1], atol=1e-12)
+    for side, add_axis in (("r", 1.0), ("l", -1.0)):  # left adduction axis is -x
+        r_hip = _rot("z", coords[f"hip_flexion_{side}"]) @ _rot("x", add_axis * coords[f"hip_adduction_{side}"])
+        np.testing.assert_allclose(
+            data.xmat[model.body(f"femur_{side}").id].reshape(3, 3), p @ r_pelvis @ r_hip @ p.T, atol=1e-12
+        )
