@@ -1,7 +1,10 @@
 """Runtime access to the MuJoCo gait14dof22musc model: loading, names and per-muscle parameters.
 
 The env imports these; nothing here needs the reference folder. ``data.ctrl[:] = action`` drives the 22 muscles
-(actuators are in the competition's action order). Joint ``qpos`` values equal the original's Simbody Q.
+(actuators are in the competition's action order). Joint ``qpos`` values equal the original's Simbody Q (the knee
+slides ``knee_t[xy]_*`` are offsets from the q = 0 knee position, slaved to the knee angle). One 0.01 s env step is
+``round(0.01 / model.opt.timestep)`` calls of ``mj_step``; reset with the ``init`` keyframe. The sensors
+``ground_force_r`` / ``ground_force_l`` give each foot's net force on the floor (global frame, z < 0 when loaded).
 """
 
 from __future__ import annotations

@@ -52,10 +52,8 @@ def equilibrium_fiber_length(muscle: dict, mtu_length: float, activation: float)
         fm = activation * active_fl(lf / lopt, muscle["KshapeActive"]) + passive_fl(lf / lopt, kpe, emax)
         return float(ft - fm * cos_a)
 
-    lo, hi = h + 1e-6, np.sqrt((mtu_length - slack * 0.8) ** 2 + h**2)
-    hi = max(hi, lo * 2)
-    # residual > 0 at long fibres (tendon slack) is impossible: walk in from the short end by bisection on sign
-    grid = np.linspace(lo, np.sqrt(max(mtu_length - slack, 0) ** 2 + h**2) + 1e-9, 400)
+    # scan from the shortest fibre (tendon very stretched) to the tendon-slack length, then bisect the last sign change
+    grid = np.linspace(h + 1e-6, np.sqrt(max(mtu_length - slack, 0) ** 2 + h**2) + 1e-9, 400)
     res = np.array([residual(g) for g in grid])
     idx = np.nonzero(np.sign(res[:-1]) != np.sign(res[1:]))[0]
     if len(idx) == 0:
