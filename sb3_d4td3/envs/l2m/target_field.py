@@ -50,62 +50,71 @@ def sink_velocity(points: np.ndarray, p_sink: np.ndarray, d_sink: float, phi0: f
     """
     delta = np.asarray(p_sink, dtype=np.float64) - np.asarray(points, dtype=np.float64)
     d = np.hypot(delta[:, 0], delta[:, 1])
-    mag = 1.3 + 0.5 * np.sin(phi0 + 2.0 * np.pi * d / d_sink)
-    mag = np.where(d > d_sink + 1.0, 1.8, mag)
-    mag = np.where(d <= 1.0, d * (1.3 + 0.5 * np.sin(phi0 + 2.0 * np.pi / d_sink)), mag)
-    scale = np.divide(mag, d, out=np.zeros_like(d), where=d > 0)
-    return delta * scale[:, None]
+    mag = np.sin(d * (2.0 * np.pi / d_sink) + phi0)
+    mag *= 0.5
+    mag += 1.3
+    mag[d > d_sink + 1.0] = 1.8
+    near = d <= 1.0
+    mag[near] = d[near] * (1.3 + 0.5 * math.sin(phi0 + 2.0 * math.pi / d_sink))
+    np.divide(mag, d, out=mag, where=d > 0)  # |v| / d; at the sink itself mag is already 0
+    delta *= mag[:, None]
+    return delta
+
+
+_axis = np.linspace(-MAP_HALF_WIDTH, MAP_HALF_WIDTH, MAP_N)
+_NODES = np.stack(np.meshgrid(_axis, _axis, indexing="ij"), axis=-1).reshape(-1, 2)
 
 
 def map_nodes(centre: np.ndarray) -> np.ndarray:
     """Node positions (81 * 81, 2) of a map centred at ``centre``, x outer, y inner."""
-    axis = np.linspace(-MAP_HALF_WIDTH, MAP_HALF_WIDTH, MAP_N)
-    nodes = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
-    return nodes + np.asarray(centre, dtype=np.float64)
+    return _NODES + np.asarray(centre, dtype=np.float64)
 
 
 def cell_coefficients(values: np.ndarray) -> np.ndarray:
-    """Per-cell bilinear coefficients (81 * 81, 8): ``v = c0 + c1 tx + c2 ty + c3 tx ty`` (each 2 components).
+    """Per-cell bilinear coefficients (4, 2, 81 * 81): ``v = c0 + c1 tx + c2 ty + c3 tx ty`` per component.
 
-    Row ``i * 81 + j`` holds the cell whose lower corner is node (i, j); the last row and column are unused.
+    Column ``i * 81 + j`` holds the cell whose lower corner is node (i, j); the last row and column are unused.
 
     :param values: node values (81 * 81, 2), x outer
     """
-    v = values.reshape(MAP_N, MAP_N, 2)
-    coef = np.zeros((MAP_N, MAP_N, 4, 2))
-    v00, v10, v01, v11 = v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]
-    coef[:-1, :-1, 0], coef[:-1, :-1, 1], coef[:-1, :-1, 2] = v00, v10 - v00, v01 - v00
-    coef[:-1, :-1, 3] = v11 - v10 - v01 + v00
-    return coef.reshape(MAP_N * MAP_N, 8)
+    v = values.T.reshape(2, MAP_N, MAP_N)
+    coef = np.zeros((4, 2, MAP_N, MAP_N))
+    v00, v10, v01, v11 = v[:, :-1, :-1], v[:, 1:, :-1], v[:, :-1, 1:], v[:, 1:, 1:]
+    coef[0, :, :-1, :-1] = v00
+    np.subtract(v10, v00, out=coef[1, :, :-1, :-1])
+    np.subtract(v01, v00, out=coef[2, :, :-1, :-1])
+    np.subtract(v11, v10, out=coef[3, :, :-1, :-1])
+    coef[3, :, :-1, :-1] -= coef[2, :, :-1, :-1]  # v11 - v10 - v01 + v00
+    return coef.reshape(4, 2, MAP_N * MAP_N)
 
 
 class _Interpolator:
-    """Bilinear reads of ``n`` points at a time with preallocated buffers (no per-point Python loop)."""
+    """Bilinear reads of ``n`` points at a time, component-major (2, n), with preallocated buffers."""
 
     def __init__(self, n: int) -> None:
-        self.i = np.empty((n, 2), np.intp)
+        self.i = np.empty((2, n), np.intp)
         self.k = np.empty(n, np.intp)
-        self.t = np.empty((n, 2))
-        self.g = np.empty((n, 8))
-        self.tmp = np.empty((n, 2))
-        self.stride = np.array([MAP_N, 1])
-        self.tx, self.ty = self.t[:, 0:1], self.t[:, 1:2]
-        self.c = [self.g[:, 2 * j : 2 * j + 2] for j in range(4)]
+        self.t = np.empty((2, n))
+        self.g = np.empty((4, 2, n))
+        self.tmp = np.empty((2, n))
 
     def __call__(self, coef: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Values at fractional node indices ``u`` (n, 2) (overwritten), clamped to the map, into ``out`` (n, 2)."""
-        i, t, tmp, (c0, c1, c2, c3) = self.i, self.t, self.tmp, self.c
+        """Values at fractional node indices ``u`` (2, n) (overwritten), clamped to the map, into ``out`` (2, n)."""
+        i, t, g, tmp = self.i, self.t, self.g, self.tmp
         np.maximum(u, 0.0, out=u)
         np.minimum(u, MAP_N - 1.0, out=u)
         np.copyto(i, u, casting="unsafe")  # floor, as u >= 0
         np.minimum(i, MAP_N - 2, out=i)
         np.subtract(u, i, out=t)
-        coef.take(np.matmul(i, self.stride, out=self.k), axis=0, out=self.g)
-        np.multiply(c3, self.tx, out=tmp)  # c0 + c1 tx + ty (c2 + c3 tx)
-        tmp += c2
-        tmp *= self.ty
-        np.multiply(c1, self.tx, out=out)
-        out += c0
+        np.multiply(i[0], MAP_N, out=self.k)
+        self.k += i[1]
+        coef.take(self.k, axis=2, out=g)
+        tx, ty = t[0], t[1]
+        np.multiply(g[3], tx, out=tmp)  # c0 + c1 tx + ty (c2 + c3 tx)
+        tmp += g[2]
+        tmp *= ty
+        np.multiply(g[1], tx, out=out)
+        out += g[0]
         out += tmp
         return out
 
@@ -119,8 +128,8 @@ def bilinear(values: np.ndarray, lower: np.ndarray, points: np.ndarray) -> np.nd
     :return: interpolated values (N, 2)
     """
     points = np.asarray(points, dtype=np.float64)
-    u = (points - lower) * (1.0 / MAP_SPACING)
-    return _Interpolator(len(points))(cell_coefficients(values), u, np.empty_like(u))
+    u = ((points - lower) * (1.0 / MAP_SPACING)).T.copy()
+    return _Interpolator(len(points))(cell_coefficients(values), u, np.empty_like(u)).T
 
 
 def rotation(yaw: float) -> np.ndarray:
@@ -150,13 +159,12 @@ class TargetField:
         self.path_angle = 0.0
         self.t_target = 0.0
         self.targets_reached = 0
-        self._u = np.empty_like(LOCAL_GRID)
-        self._v = np.empty_like(LOCAL_GRID)
-        self._grid = LOCAL_GRID * (1.0 / MAP_SPACING)
+        self._u = np.empty((2, len(LOCAL_GRID)))
+        self._v = np.empty((2, len(LOCAL_GRID)))
+        self._grid = LOCAL_GRID.T * (1.0 / MAP_SPACING)  # (2, 121), in map cells
         self._interp = _Interpolator(len(LOCAL_GRID))
         self._rot = np.eye(2)
-        self._out: np.ndarray | None = None
-        self._out_t = np.empty((2, len(LOCAL_GRID))).T
+        self._rot_t = self._rot.T
 
     def reset(self, rng: np.random.Generator, position: np.ndarray | None = None) -> None:
         """Start an episode: the first sink is placed from the agent at ``position`` (default origin).
@@ -191,30 +199,28 @@ class TargetField:
     def velocity(self, points: np.ndarray) -> np.ndarray:
         """Field velocity (N, 2) at global ``points`` (N, 2)."""
         points = np.asarray(points, dtype=np.float64)
-        u = (points - self.lower) * (1.0 / MAP_SPACING)
-        return _Interpolator(len(points))(self._coef, u, np.empty_like(u))
+        u = ((points - self.lower) * (1.0 / MAP_SPACING)).T.copy()
+        return _Interpolator(len(points))(self._coef, u, np.empty_like(u)).T
 
     def local_field(self, position: np.ndarray, yaw: float, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The observed 11 x 11 field and the global target velocity at the pelvis.
 
         :param position: pelvis position (2,), global frame
         :param yaw: pelvis yaw (rad)
-        :param out: optional contiguous (242,) float64 buffer to write the field into
+        :param out: optional contiguous (242,) float64 buffer for the field
         :return: ``(field, v_pelvis)``: field (2, 11, 11) in the heading frame, [component, i_x, i_y]
             (a view of ``out`` when given); v_pelvis (2,), the global velocity at ``position``
         """
         c, s = math.cos(yaw), math.sin(yaw)
         rot = self._rot
         rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1] = c, -s, s, c
-        u = np.matmul(self._grid, rot.T, out=self._u)  # fractional node indices of R(yaw) local + p
-        u += (position - self.lower) * (1.0 / MAP_SPACING)
+        u = np.matmul(rot, self._grid, out=self._u)  # fractional node indices of R(yaw) local + p
+        u += ((position - self.lower) * (1.0 / MAP_SPACING))[:, None]
         v = self._interp(self._coef, u, self._v)
         if out is None:
             out = np.empty(2 * len(LOCAL_GRID))
-        if out is not self._out:  # cache the (121, 2) component-major view of the output buffer
-            self._out, self._out_t = out, out.reshape(2, -1).T
-        np.matmul(v, rot, out=self._out_t)  # R(-yaw) v
-        return out.reshape(2, GRID_N, GRID_N), v[CENTRE].copy()
+        np.matmul(self._rot_t, v, out=out.reshape(2, -1))  # R(-yaw) v, component-major as the obs
+        return out.reshape(2, GRID_N, GRID_N), v[:, CENTRE].copy()
 
     def update(self, position: np.ndarray, rng: np.random.Generator) -> bool:
         """Advance the dwell timer by ``dt`` with the agent at ``position``; place a new sink when reached.
