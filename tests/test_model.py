@@ -1,6 +1,7 @@
 """Fidelity of the MuJoCo gait14dof22musc model against the original OpenSim model and environment."""
 
 import json
+import re
 from pathlib import Path
 
 import mujoco
@@ -29,8 +30,16 @@ def rollouts():
     return np.load(DATA)
 
 
+def _split_numbers(text: str) -> tuple[list[str], np.ndarray]:
+    number = r"-?\d+\.?\d*(?:e[-+]?\d+)?"
+    return re.split(number, text), np.array([float(x) for x in re.findall(number, text)])
+
+
 def test_committed_xml_is_generator_output(params):
-    assert XML_PATH.read_text() == build_xml(params), "regenerate: python -m sb3_d4td3.envs.l2m.build_model"
+    """Same text, numbers equal to 1e-7 relative (the last printed digit may differ across BLAS/platforms)."""
+    committed, generated = _split_numbers(XML_PATH.read_text()), _split_numbers(build_xml(params))
+    assert committed[0] == generated[0], "regenerate: python -m sb3_d4td3.envs.l2m.build_model"
+    np.testing.assert_allclose(committed[1], generated[1], rtol=1e-7, atol=1e-12)
 
 
 @pytest.mark.skipif(not DEFAULT_REFERENCE.exists(), reason="reference folder not available")
