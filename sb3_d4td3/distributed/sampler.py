@@ -1,0 +1,176 @@
+"""A sampler: its own envs, its own CPU copy of the actor network, exploration noise; returns chunks of transitions.
+
+The same class runs inside a Ray actor (``backend="ray"``) or a local process (``backend="local"``).
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_d4td3.common.ray_utils import limit_threads
+
+
+@dataclass
+class SamplerSpec:
+    """Everything a sampler needs to rebuild itself (picklable with cloudpickle, so also after a restart).
+
+    :param env_fns: one function per env of the sampler (each wraps its env in a ``Monitor``)
+    :param policy_class: the model's policy class
+    :param policy_kwargs: its constructor parameters (``policy._get_constructor_parameters()``)
+    :param actor_state: initial actor weights (CPU tensors), version 0
+    :param action_noise: exploration noise (copied; vectorized here for several envs)
+    :param seed: seed of the sampler's envs (``seed + j`` for env j), noise and random warm-up actions
+    """
+
+    env_fns: list[Callable[[], gym.Env]]
+    policy_class: type
+    policy_kwargs: dict[str, Any]
+    actor_state: dict[str, Any]
+    action_noise: Any = None
+    seed: int | None = None
+
+
+@dataclass
+class Chunk:
+    """``n_steps`` consecutive steps of one sampler's ``n_envs`` envs, rows in time order.
+
+    Arrays have shape ``(n_steps, n_envs, ...)``; ``actions`` are scaled to [-1, 1] as SB3 stores them, ``next_obs``
+    holds the terminal observation where an episode ended, ``infos`` lose their ``terminal_observation``.
+    """
+
+    sampler: int
+    version: int
+    obs: np.ndarray
+    next_obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    infos: list[list[dict[str, Any]]]
+    seconds: float
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.dones.size)
+
+
+class Sampler:
+    """Steps its envs with its copy of the actor plus exploration noise, as SB3's ``collect_rollouts`` would.
+
+    :param spec: how to build the envs, the policy and the noise
+    :param index: this sampler's index (reported in every chunk)
+    """
+
+    def __init__(self, spec: SamplerSpec, index: int):
+        import torch as th
+        from stable_baselines3.common.noise import VectorizedActionNoise
+        from stable_baselines3.common.utils import set_random_seed
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        limit_threads()
+        th.set_num_threads(1)
+        self.index = index
+        seed = self._seed(spec.seed)
+        if seed is not None:
+            set_random_seed(seed)
+        self.env = DummyVecEnv(spec.env_fns)
+        self.env.seed(seed)
+        self.env.action_space.seed(seed)
+        self.policy = spec.policy_class(**spec.policy_kwargs).to("cpu")
+        self.policy.set_training_mode(False)
+        self.version = -1
+        self.set_weights(spec.actor_state, 0)
+        noise = pickle.loads(pickle.dumps(spec.action_noise))  # own copy, own state
+        if noise is not None and self.env.num_envs > 1 and not isinstance(noise, VectorizedActionNoise):
+            noise = VectorizedActionNoise(noise, self.env.num_envs)
+        self.action_noise = noise
+        self.last_obs = self.env.reset()
+
+    def _seed(self, seed: int | None) -> int | None:
+        """The seed to use (a restarted Ray actor overrides this to draw a fresh one)."""
+        return seed
+
+    def ready(self) -> int:
+        """Answer once built; returns the process id (the fault tests kill it)."""
+        import os
+
+        return os.getpid()
+
+    def set_weights(self, actor_state: dict[str, Any], version: int) -> None:
+        """Load new actor weights (CPU tensors) and remember their version."""
+        if version > self.version:
+            self.policy.actor.load_state_dict(actor_state)
+            self.version = version
+
+    def collect(self, n_steps: int, random_actions: bool = False) -> Chunk:
+        """Step all envs ``n_steps`` times and return the transitions.
+
+        :param n_steps: steps per env
+        :param random_actions: uniform random actions (SB3's warm-up before ``learning_starts``)
+        """
+        start = time.perf_counter()
+        env, policy, n_envs = self.env, self.policy, self.env.num_envs
+        box = isinstance(env.action_space, gym.spaces.Box)
+        rows: list[tuple] = []
+        for _ in range(n_steps):
+            if random_actions:
+                unscaled = np.array([env.action_space.sample() for _ in range(n_envs)])
+            else:
+                unscaled, _ = policy.predict(self.last_obs, deterministic=False)
+            if box:
+                scaled = policy.scale_action(unscaled)
+                if self.action_noise is not None:
+                    scaled = np.clip(scaled + self.action_noise(), -1, 1)
+                buffer_action, action = scaled, policy.unscale_action(scaled)
+            else:
+                buffer_action = action = unscaled
+            new_obs, rewards, dones, infos = env.step(action)
+            next_obs = np.array(new_obs, copy=True)
+            for i, done in enumerate(dones):
+                if done:
+                    terminal = infos[i].pop("terminal_observation", None)
+                    if terminal is not None:
+                        next_obs[i] = terminal
+                    if self.action_noise is not None:
+                        self.action_noise.reset(**({"indices": [i]} if n_envs > 1 else {}))
+            rows.append((self.last_obs, next_obs, buffer_action, rewards, dones, list(infos)))
+            self.last_obs = new_obs
+        obs, next_obs, actions, rewards, dones, infos = zip(*rows, strict=True)
+        return Chunk(
+            sampler=self.index,
+            version=self.version,
+            obs=np.stack(obs),
+            next_obs=np.stack(next_obs),
+            actions=np.stack(actions).astype(np.float32),
+            rewards=np.stack(rewards).astype(np.float32),
+            dones=np.stack(dones),
+            infos=list(infos),
+            seconds=time.perf_counter() - start,
+        )
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class MonitoredEnvFn:
+    """Picklable env factory: ``gym.make(env_id)`` (or ``env_fn()``) in a ``Monitor`` for episode statistics.
+
+    :param env: an env id, a ``gymnasium.envs.registration.EnvSpec`` or a function returning an env
+    :param env_kwargs: keyword arguments for ``gym.make``
+    """
+
+    def __init__(self, env: str | Any | Callable[[], gym.Env], env_kwargs: dict[str, Any] | None = None):
+        self.env, self.env_kwargs = env, dict(env_kwargs or {})
+
+    def __call__(self) -> gym.Env:
+        from stable_baselines3.common.env_util import is_wrapped
+        from stable_baselines3.common.monitor import Monitor
+
+        env = self.env() if callable(self.env) else gym.make(self.env, **self.env_kwargs)
+        return env if is_wrapped(env, Monitor) else Monitor(env)

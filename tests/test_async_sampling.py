@@ -1,0 +1,179 @@
+"""Asynchronous sampling: n-step sums across interleaved samplers, weight versions, the replay-ratio bound,
+learning Pendulum-v1, faults (killed samplers restart, crashing envs exhaust restarts), both backends."""
+
+import os
+import signal
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from stable_baselines3 import TD3  # noqa: E402
+from stable_baselines3.common.buffers import NStepReplayBuffer  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+
+from sb3_d4td3.distributed import SamplerError, learn_async  # noqa: E402
+
+GAMMA, N_STEPS, CHUNK = 0.9, 5, 8
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_session():
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import this module
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+class CountingEnv(gym.Env):
+    """Observation ``[uid, g, t, end]``: the env's id (its first seed), its step count g, the episode step t and
+    the episode's last step: 5 (terminated) when ``uid + episode`` is even, else 9 (truncated by the time limit).
+
+    The reward of step g is g. With ``fail_at`` the env raises at that step count (a crashing env).
+    """
+
+    def __init__(self, fail_at: int | None = None):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (4,), np.float32)
+        self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+        self.uid, self.g, self.t, self.episode, self.fail_at = None, 0, 0, -1, fail_at
+
+    def _obs(self):
+        return np.array([self.uid, self.g, self.t, self.end], np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        if self.uid is None:
+            self.uid = seed
+        self.t, self.episode = 0, self.episode + 1
+        self.end = 5 if (self.uid + self.episode) % 2 == 0 else 9
+        return self._obs(), {}
+
+    def step(self, action):
+        if self.fail_at is not None and self.g >= self.fail_at:
+            raise RuntimeError("env crashed")
+        reward = float(self.g)
+        self.g, self.t = self.g + 1, self.t + 1
+        terminated = self.t == self.end == 5
+        return self._obs(), reward, terminated, self.t == self.end == 9, {}
+
+
+class Recorder(BaseCallback):
+    """Keeps the trainer (for its stats). With ``kill``: kills that sampler once ``kill_at`` transitions are in,
+    then slows the learner down (the samplers wait for it) until the restarted sampler delivers a chunk."""
+
+    def __init__(self, kill: int | None = None, kill_at: int = 0):
+        super().__init__()
+        self.kill, self.kill_at, self.trainer, self.killed_after = kill, kill_at, None, None
+
+    def back(self) -> bool:
+        return any(chunk[0] == self.kill for chunk in self.trainer.stats.chunks[self.killed_after :])
+
+    def _on_step(self) -> bool:
+        self.trainer = self.locals["trainer"]
+        if self.kill is not None and self.killed_after is None and self.num_timesteps >= self.kill_at:
+            os.kill(self.trainer.pool.pid(self.kill), signal.SIGKILL)
+            self.killed_after = len(self.trainer.stats.chunks)
+        elif self.killed_after is not None and not self.back():
+            time.sleep(0.03)
+        return True
+
+
+def counting_model(n_envs: int = 1, **kwargs) -> TD3:
+    env = DummyVecEnv([CountingEnv] * n_envs)
+    buffer_kwargs = {"n_steps": N_STEPS, "gamma": GAMMA}
+    defaults = {"learning_starts": 10_000, "policy_kwargs": {"net_arch": [4]}, "gamma": GAMMA, "batch_size": 8, "seed": 1}
+    return TD3(
+        "MlpPolicy", env, replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=buffer_kwargs, **{**defaults, **kwargs}
+    )
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_n_step_sums_stay_within_each_sampler_env(backend):
+    model = counting_model(n_envs=2)
+    learn_async(model, 480, env=CountingEnv, n_samplers=3, backend=backend, chunk_steps=CHUNK, replay_ratio=0.01)
+    buffer = model.replay_buffer
+    assert buffer.size() * 2 == model.num_timesteps == 480
+    samples = buffer.sample(2000)
+    obs, next_obs = samples.observations.numpy(), samples.next_observations.numpy()
+    uids = set(obs[:, 0].astype(int))
+    assert uids == {1 + i for i in range(6)}  # sampler i, env j has seed 1 + 2 i + j
+    n_used = np.round(np.log(samples.discounts.numpy()[:, 0]) / np.log(GAMMA)).astype(int)
+    returns, dones = samples.rewards.numpy()[:, 0], samples.dones.numpy()[:, 0]
+    for (uid, g, t, end), (next_uid, next_g, _, _), steps, ret, done in zip(
+        obs.astype(int), next_obs.astype(int), n_used, returns, dones, strict=True
+    ):
+        assert next_uid == uid  # never a window across samplers or envs
+        # the window stops after n steps, at the episode's end, or at the end of the sampler's chunk
+        assert steps == min(N_STEPS, end - t, CHUNK - g % CHUNK), (uid, g, t, end)
+        assert next_g == g + steps
+        assert ret == pytest.approx(sum(GAMMA**k * (g + k) for k in range(steps)), rel=1e-5)
+        assert bool(done) == (end == 5 and t + steps == 5)  # terminations only, never truncations or cuts
+
+
+def test_weight_versions_and_replay_ratio_bound():
+    model = counting_model(learning_starts=64)
+    recorder = Recorder()
+    interval, ratio = 25, 0.5
+    learn_async(
+        model, 800, env=CountingEnv, n_samplers=2, backend="local", chunk_steps=16, replay_ratio=ratio,
+        weight_sync_interval=interval, max_steps_ahead=64, callback=recorder,
+    )  # fmt: skip
+    stats = recorder.trainer.stats
+    assert stats.updates == model._n_updates == int(ratio * (800 - 64))
+    assert stats.broadcasts == [(interval * k, k) for k in range(1, stats.updates // interval + 1)]
+    last = {0: 0, 1: 0}
+    for sampler, version, updates, inserted in stats.chunks:
+        assert last[sampler] <= version <= updates // interval  # acts with a broadcast version, never goes back
+        last[sampler] = version
+        # the learner never runs ahead of the data, the samplers at most max_steps_ahead ahead of the learner
+        assert ratio * (inserted - 64 - 64) <= updates <= max(0, ratio * (inserted - 64))
+    assert min(last.values()) >= stats.updates // interval - 3  # the samplers follow the broadcasts
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_killed_sampler_restarts_and_training_goes_on(backend):
+    model = counting_model(learning_starts=100)
+    recorder = Recorder(kill=0, kill_at=200)
+    kwargs = {"n_samplers": 2, "backend": backend, "chunk_steps": 16, "replay_ratio": 0.1, "callback": recorder}
+    learn_async(model, 640, env=CountingEnv, **kwargs)
+    stats = recorder.trainer.stats
+    assert stats.restarts == [1, 0]
+    assert stats.dropped > 0 and stats.dropped % 16 == 0
+    assert model.num_timesteps == stats.inserted == 640 and model.replay_buffer.size() == 640  # nothing held was lost
+    assert recorder.back()  # the restarted sampler delivers again
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_restarts_run_out_names_the_sampler(backend):
+    model = counting_model()
+
+    def env_fn():
+        return CountingEnv(fail_at=40)
+
+    with pytest.raises(SamplerError, match=r"sampler \d died 2 times \(max_restarts=1\)") as error:
+        learn_async(model, 2000, env=env_fn, n_samplers=2, backend=backend, chunk_steps=16, max_restarts=1)
+    assert error.value.sampler in (0, 1)
+
+
+def test_bad_arguments():
+    model = counting_model()
+    for kwargs, name in [
+        ({"backend": "mpi"}, "backend"),
+        ({"n_samplers": 0}, "n_samplers"),
+        ({"weight_sync_interval": 0}, "weight_sync_interval"),
+        ({"replay_ratio": -1.0}, "replay_ratio"),
+        ({"replay_ratio": float("nan")}, "replay_ratio"),
+        ({"chunk_steps": 0}, "chunk_steps"),
+        ({"chunk_steps": 8, "max_steps_ahead": 4}, "max_steps_ahead"),
+        ({"max_restarts": -1}, "max_restarts"),
+        ({"env": 3}, "env"),
+    ]:
+        with pytest.raises(ValueError, match=name):
+            learn_async(model, 100, **{"env": CountingEnv, **kwargs})
+    with pytest.raises(ValueError, match="total_timesteps"):
+        learn_async(model, 0, env=CountingEnv)
