@@ -35,30 +35,40 @@ def _actions(n: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, 22)).astype(np.float32)
 
 
-def raw_steps_per_s(env: L2MWalkAroundEnv, actions: np.ndarray) -> float:
+def _clocks() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _rates(n: int, start: tuple[float, float]) -> tuple[float, float]:
+    """Steps per wall-clock second and per CPU-second since ``start``."""
+    wall, cpu = _clocks()
+    return n / (wall - start[0]), n / (cpu - start[1])
+
+
+def raw_steps_per_s(env: L2MWalkAroundEnv, actions: np.ndarray) -> tuple[float, float]:
     """Raw ``mj_step`` of the env's model, ``n_substeps`` per action, reset to the keyframe on a fall."""
     m, d, n, key = env.model, mujoco.MjData(env.model), env.n_substeps, env._key
     mujoco.mj_resetDataKeyframe(m, d, key)
-    start = time.perf_counter()
+    start = _clocks()
     for a in actions:
         d.ctrl[:] = a
         mujoco.mj_step(m, d, n)
         if d.qpos[1] < FALL_HEIGHT:
             mujoco.mj_resetDataKeyframe(m, d, key)
-    return len(actions) / (time.perf_counter() - start)
+    return _rates(len(actions), start)
 
 
-def env_steps_per_s(env: gym.Env, actions: np.ndarray) -> tuple[float, int]:
-    """Random-action env steps per second, resets included; also the number of episodes."""
+def env_steps_per_s(env: gym.Env, actions: np.ndarray) -> tuple[float, float, int]:
+    """Random-action env steps per wall and per CPU second, resets included; and the number of episodes."""
     env.reset(seed=0)
     episodes = 0
-    start = time.perf_counter()
+    start = _clocks()
     for a in actions:
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
             episodes += 1
-    return len(actions) / (time.perf_counter() - start), episodes
+    return (*_rates(len(actions), start), episodes)
 
 
 def vec_steps_per_s(n_envs: int, seconds: float) -> float:
@@ -94,10 +104,13 @@ def main(argv: list[str] | None = None) -> None:
     raw, ours, made, episodes = [], [], [], 0
     for _ in range(repeats):  # interleaved, so that load changes hit every variant alike
         raw.append(raw_steps_per_s(env, actions))
-        rate, episodes = env_steps_per_s(env, actions)
-        ours.append(rate)
-        made.append(env_steps_per_s(wrapped, actions)[0])
-    raw_rate, env_rate, make_rate = (float(np.median(x)) for x in (raw, ours, made))
+        *rates, episodes = env_steps_per_s(env, actions)
+        ours.append(rates)
+        made.append(env_steps_per_s(wrapped, actions)[:2])
+    # medians of (per wall-second, per CPU-second)
+    (raw_rate, raw_cpu), (env_rate, env_cpu), (make_rate, make_cpu) = (
+        np.median(x, axis=0).tolist() for x in (raw, ours, made)
+    )
 
     env.reset(seed=0)
     r = env._reader
@@ -108,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     vec = {n: vec_steps_per_s(n, seconds) for n in workers}
 
-    overhead = raw_rate / env_rate
+    overhead, overhead_cpu = raw_rate / env_rate, raw_cpu / env_cpu
     data = {
         "n_steps": n_steps,
         "repeats": repeats,
@@ -118,27 +131,35 @@ def main(argv: list[str] | None = None) -> None:
         "raw_mj_step_steps_per_s": raw_rate,
         "env_steps_per_s": env_rate,
         "gym_make_steps_per_s": make_rate,
+        "raw_mj_step_steps_per_cpu_s": raw_cpu,
+        "env_steps_per_cpu_s": env_cpu,
+        "gym_make_steps_per_cpu_s": make_cpu,
         "overhead_vs_raw": overhead,
+        "overhead_vs_raw_cpu": overhead_cpu,
         "overhead_target": TARGET_OVERHEAD,
-        "speedup_vs_original": env_rate / ORIGINAL_STEPS_PER_S,
+        "speedup_vs_original": env_cpu / ORIGINAL_STEPS_PER_S,
         "speedup_target": TARGET_SPEEDUP,
         "original_steps_per_s": ORIGINAL_STEPS_PER_S,
         "parts_us_per_step": parts_us,
         "subproc_vec_env_steps_per_s": {str(n): v for n, v in vec.items()},
     }
     rows = [
-        "| measure | value | target |",
-        "|---|---|---|",
-        f"| raw `mj_step` ({env.n_substeps} x {env.model.opt.timestep * 1e3:g} ms per 0.01 s) | {raw_rate:,.0f} steps/s | |",
-        f"| `L2MWalkAroundEnv` (random actions, resets included) | {env_rate:,.0f} steps/s | >= 1,500 |",
-        f"| `gym.make('L2MWalkAround-v0')` (with wrappers) | {make_rate:,.0f} steps/s | |",
-        f"| env time / raw `mj_step` time | {overhead:.2f}x | <= {TARGET_OVERHEAD}x |",
-        f"| env vs the original (13 steps/CPU-s) | {env_rate / ORIGINAL_STEPS_PER_S:,.0f}x | >= {TARGET_SPEEDUP:.0f}x |",
-        f"| per step: target field / body readout | {parts_us['target_field']:.1f} / {parts_us['body_readout']:.1f} us | |",
+        "| measure | steps/s (wall) | steps/CPU-s | target |",
+        "|---|---|---|---|",
+        f"| raw `mj_step` ({env.n_substeps} x {env.model.opt.timestep * 1e3:g} ms) | {raw_rate:,.0f} | {raw_cpu:,.0f} | |",
+        f"| `L2MWalkAroundEnv` (random actions, resets included) | {env_rate:,.0f} | {env_cpu:,.0f} | >= 1,500 |",
+        f"| `gym.make('L2MWalkAround-v0')` (with its wrappers) | {make_rate:,.0f} | {make_cpu:,.0f} | |",
+        f"| env time / raw `mj_step` time | {overhead:.2f}x | {overhead_cpu:.2f}x | <= {TARGET_OVERHEAD}x |",
+        f"| env vs the original (13 steps/CPU-s) | | {env_cpu / ORIGINAL_STEPS_PER_S:,.0f}x | >= {TARGET_SPEEDUP:.0f}x |",
     ]
-    rows += [f"| SubprocVecEnv, {n} worker{'s' * (n > 1)} | {v:,.0f} steps/s | |" for n, v in vec.items()]
+    rows += [f"| SubprocVecEnv, {n} worker{'s' * (n > 1)} (total) | {v:,.0f} | | |" for n, v in vec.items()]
+    rows.append(
+        f"\nParts of an env step: target field {parts_us['target_field']:.1f} us, body readout "
+        f"{parts_us['body_readout']:.1f} us, physics {parts_us['mj_step_x_substeps']:.1f} us."
+    )
     table = "# L2MWalkAround-v0 speed (one core per process)\n\n" + "\n".join(rows)
-    table += f"\n\nMedian of {repeats} interleaved runs of {n_steps} random-action steps ({episodes} episodes each)."
+    table += f"\n\nMedians of {repeats} interleaved runs of {n_steps} random-action steps ({episodes} episodes each)."
+    table += f" SubprocVecEnv: {seconds:g} s of random actions per configuration on {os.cpu_count()} cores."
     write_results("env_speed_quick" if args.quick else "env_speed", data, table)
 
 

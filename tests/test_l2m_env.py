@@ -21,8 +21,8 @@ DATA = Path(__file__).parent / "data" / "l2m_reference_obs.npz"
 
 
 @pytest.fixture(autouse=True)
-def _quiet_mujoco_warnings(capfd):
-    yield  # MuJoCo prints divergence warnings to stdout for some random-action episodes
+def _in_tmp_dir(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
 
 
 def _hold_pose(env, xy=None):
@@ -118,7 +118,7 @@ def test_reset_observation_against_the_original():
     forces = [i for i in range(242, 339) if OBS_NAMES[i].endswith(".f")]
     np.testing.assert_allclose(obs[forces], ref[forces], atol=0.03)  # about 0.05 activation at rest length
     up_r, up_l = obs[obs_index("r_leg.ground_reaction_forces.up")], obs[obs_index("l_leg.ground_reaction_forces.up")]
-    assert up_r > 0.1 and up_r == pytest.approx(up_l)  # the original: 0.68 each (model fidelity sets ours)
+    assert 0.5 * ref[253] < up_r < 1.5 * ref[253] and up_r == pytest.approx(up_l)  # 0.68 BW each, +-50% (model)
     np.testing.assert_allclose(obs[body][9:53], obs[body][53:97], atol=1e-6)  # symmetric legs
 
 

@@ -13,6 +13,12 @@ Deliberate departures from the original:
 - ``reset(seed=0)`` seeds (the original ignored falsy seeds), and all draws use the env's ``np_random``;
 - at difficulty 3, after the second target no new sink is drawn and no further bonus is paid.
 
+Simulation: each step runs ``round(0.01 / timestep)`` MuJoCo steps with ``mj_step``'s forward pass moved to
+the end, so ``env.unwrapped.data`` always holds the forward-computed state after the step and the observed
+forces, contacts and muscle values belong to it (as the original's). After editing ``data`` by hand, call
+``mujoco.mj_forward``. If MuJoCo flags a diverging simulation (and resets the state), the episode
+terminates with ``info["physics_unstable"] = True``. Observations are float32.
+
 Time limit: ``time_limit`` (default 1000 steps at difficulties 0-2, 2500 at 3) truncates the episode and
 triggers the time-limit payment. ``gym.make(..., max_episode_steps=N)`` sets it to N (see
 :class:`~sb3_d4td3.envs.l2m.wrappers.TimeLimitSync`); when wrapping by hand in ``TimeLimit``, pass the
