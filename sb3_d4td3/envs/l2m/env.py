@@ -120,14 +120,15 @@ class L2MWalkAroundEnv(gym.Env):
             raise ValueError(f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}")
         if obs_as_dict and observation_mode != "full":
             raise ValueError("obs_as_dict=True needs observation_mode='full'")
-        if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1):
+        if time_limit is not None and (
+            isinstance(time_limit, bool) or not isinstance(time_limit, (int, np.integer)) or time_limit < 1
+        ):
             raise ValueError(f"time_limit must be a positive int or None, got {time_limit!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.difficulty, self.reward_round = int(difficulty), reward_round
         self.observation_mode, self.obs_as_dict = observation_mode, bool(obs_as_dict)
-        self.time_limit = TIME_LIMIT[self.difficulty] if time_limit is None else time_limit
-        self._explicit_time_limit = time_limit is not None
+        self.time_limit = TIME_LIMIT[self.difficulty] if time_limit is None else int(time_limit)
         self.init_pose = _check_pose(init_pose, "init_pose")
         self.render_mode = render_mode
 
