@@ -1,0 +1,326 @@
+"""D4TD3: TD3 with D4PG's distributional critic, n-step returns and prioritized replay (one code path for all)."""
+
+from __future__ import annotations
+
+import io
+import pathlib
+import warnings
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3 import TD3
+
+from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer
+from sb3_d4td3.common.losses import TWIN_REDUCTIONS, quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
+from sb3_d4td3.common.safe_io import atomic_save
+from sb3_d4td3.d4td3.policies import D4TD3Policy, MlpPolicy
+
+SelfD4TD3 = TypeVar("SelfD4TD3", bound="D4TD3")
+
+ACTOR_CRITICS = ("lower_mean", "first")
+
+
+class D4TD3(TD3):
+    """D4TD3 (Learn to Move 2019, 4th place): TD3 with D4PG's distributional critics, n-step returns and
+    prioritized replay. Every component of the paper's Table 1 is a switch:
+
+    ============================  ==========================================  ==========================
+    component                     D4TD3 (default)                             off
+    ============================  ==========================================  ==========================
+    distributional critic         ``distributional=True, n_quantiles=101``    ``distributional=False``
+    n-step returns                ``n_steps=5``                               ``n_steps=1``
+    prioritized replay            ``prioritized_replay=True``                 ``prioritized_replay=False``
+    twin critics (clipped dbl Q)  ``n_critics=2``                             ``n_critics=1``
+    delayed policy updates        ``policy_delay=2``                          ``policy_delay=1``
+    target policy smoothing       ``target_policy_noise=0.2``                 ``target_policy_noise=0``
+    ============================  ==========================================  ==========================
+
+    :class:`~sb3_d4td3.D4PG` is this class with the last three off; TD3 is the first three off.
+
+    :param policy: policy class or alias (``"MlpPolicy"``)
+    :param env: environment (or its Gymnasium id)
+    :param learning_rate: Adam learning rate of actor and critics, or a schedule of the progress remaining
+    :param buffer_size: replay buffer capacity (>= ``batch_size``)
+    :param learning_starts: environment steps collected before learning starts
+    :param batch_size: minibatch size of every gradient step
+    :param tau: Polyak coefficient of the target updates, in (0, 1]
+    :param gamma: discount factor
+    :param train_freq: train every ``train_freq`` steps, or ``(n, "step" | "episode")``
+    :param gradient_steps: gradient steps after each rollout; -1: as many as environment steps collected
+    :param action_noise: exploration noise; ``None`` uses Gaussian noise of std ``exploration_noise``
+    :param replay_buffer_class: replay buffer class; ``None`` picks one from ``prioritized_replay`` and ``n_steps``.
+        An :class:`~stable_baselines3.common.buffers.NStepReplayBuffer` subclass gets ``n_steps`` and ``gamma``
+        unless ``replay_buffer_kwargs`` sets them (those then win and ``n_steps`` follows them)
+    :param replay_buffer_kwargs: keyword arguments of the replay buffer (``alpha``, ``beta0`` for prioritized replay)
+    :param optimize_memory_usage: SB3's memory-saving buffer variant (only without n-step returns)
+    :param n_steps: n of the n-step returns (>= 1); the buffer gives the n-step reward sums and their discounts
+    :param policy_delay: critic updates per actor (and target) update, >= 1
+    :param target_policy_noise: std of the Gaussian noise added to the target action (>= 0; 0: no smoothing)
+    :param target_noise_clip: limit of the absolute value of that noise (>= 0)
+    :param n_critics: number of critics (>= 1); ``policy_kwargs["n_critics"]`` takes precedence, as in TQC
+    :param n_quantiles: quantiles per critic (>= 1); default 101, or 1 when ``distributional=False``;
+        ``policy_kwargs["n_quantiles"]`` takes precedence
+    :param distributional: quantile critics trained with the quantile Huber loss (``True``) or scalar critics
+        trained with the squared TD error, as TD3 (``False``, needs ``n_quantiles=1``)
+    :param twin_reduction: how the target critics' quantiles combine into the target distribution, one of
+        ``"lower_mean"`` (per sample the critic with the lower mean: the paper's clipped double Q),
+        ``"quantile_min"`` (element-wise minimum of the sorted quantiles) or ``"truncate"`` (TQC: pool, sort and
+        drop the top ``top_quantiles_to_drop_per_net`` per critic)
+    :param top_quantiles_to_drop_per_net: quantiles dropped per critic by ``twin_reduction="truncate"``
+    :param actor_critic: critic the actor maximises: ``"lower_mean"`` (per sample the critic with the lower mean
+        at (s, pi(s))) or ``"first"`` (critic 1, as TD3)
+    :param prioritized_replay: with ``replay_buffer_class=None``, use the
+        :class:`~sb3_d4td3.NStepPrioritizedReplayBuffer` (``True``) or SB3's uniform (n-step) buffer (``False``)
+    :param exploration_noise: std of the default Gaussian exploration noise, in the action space scaled to [-1, 1]
+        (>= 0; 0 turns it off); used only when ``action_noise`` is ``None``
+    :param priority_epsilon: added to |TD error| so that no priority is zero (> 0)
+    :param stats_window_size: episodes averaged in the rollout logs
+    :param tensorboard_log: tensorboard log folder (``None``: no tensorboard)
+    :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``n_critics``, ``n_quantiles``, ...)
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: random seed
+    :param device: torch device (``"auto"``: GPU if available)
+    :param _init_setup_model: build the networks and buffer now
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: D4TD3Policy
+
+    def __init__(
+        self,
+        policy: str | type[D4TD3Policy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 5,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        n_critics: int = 2,
+        n_quantiles: int | None = None,
+        distributional: bool = True,
+        twin_reduction: str = "lower_mean",
+        top_quantiles_to_drop_per_net: int = 2,
+        actor_critic: str = "lower_mean",
+        prioritized_replay: bool = True,
+        exploration_noise: float = 0.1,
+        priority_epsilon: float = 1e-6,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        policy_kwargs = dict(policy_kwargs or {})
+        n_critics = policy_kwargs.setdefault("n_critics", n_critics)
+        n_quantiles = policy_kwargs.get("n_quantiles", n_quantiles)
+        n_quantiles = policy_kwargs["n_quantiles"] = (101 if distributional else 1) if n_quantiles is None else n_quantiles
+        _validate(locals())
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_delay=policy_delay,
+            target_policy_noise=target_policy_noise,
+            target_noise_clip=target_noise_clip,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.n_critics, self.n_quantiles, self.distributional = n_critics, n_quantiles, distributional
+        self.twin_reduction, self.top_quantiles_to_drop_per_net = twin_reduction, top_quantiles_to_drop_per_net
+        self.actor_critic, self.prioritized_replay = actor_critic, prioritized_replay
+        self.exploration_noise, self.priority_epsilon = exploration_noise, priority_epsilon
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        ours = self._configure_replay_buffer()
+        with warnings.catch_warnings():
+            if ours:  # n_steps and gamma are in replay_buffer_kwargs: SB3's "n_steps is ignored" does not apply
+                warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored because a custom")
+            super()._setup_model()
+        if self.action_noise is None and self.exploration_noise > 0:
+            n_actions = self.action_space.shape[0]
+            self.action_noise = NormalActionNoise(np.zeros(n_actions), np.full(n_actions, self.exploration_noise))
+        self._taus = quantile_midpoints(self.n_quantiles, self.device)
+        self._actor_params = list(self.actor.parameters())
+
+    def _configure_replay_buffer(self) -> bool:
+        """Pick the buffer class and pass it n_steps and gamma; True when the buffer computes n-step returns."""
+        if self.replay_buffer_class is None:
+            if self.prioritized_replay:
+                self.replay_buffer_class = NStepPrioritizedReplayBuffer
+            elif self.n_steps > 1:
+                self.replay_buffer_class = NStepReplayBuffer
+            else:
+                self.replay_buffer_class = ReplayBuffer
+        if not issubclass(self.replay_buffer_class, NStepReplayBuffer):
+            return False
+        self.replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
+        self.n_steps = self.replay_buffer_kwargs.setdefault("n_steps", self.n_steps)
+        self.replay_buffer_kwargs.setdefault("gamma", self.gamma)
+        return True
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        buffer = self.replay_buffer
+        update_priorities = getattr(buffer, "update_priorities", None)
+        if hasattr(buffer, "update_beta"):
+            buffer.update_beta(1.0 - self._current_progress_remaining)
+        actor_members = 1 if self.actor_critic == "first" else None
+        actor_losses, critic_losses, priorities_mean = [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            # n-step buffers give gamma^k of the k steps actually summed; plain buffers leave it to gamma
+            discounts = data.discounts if data.discounts is not None else self.gamma
+            weights = getattr(data, "weights", None)
+            with th.no_grad():
+                # a' = clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
+                next_actions = self.actor_target(data.next_observations)
+                if self.target_policy_noise > 0:
+                    noise = th.randn_like(next_actions).mul_(self.target_policy_noise)
+                    noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
+                    next_actions = (next_actions + noise).clamp_(-1, 1)
+                # Z(s', a') from the target critics, reduced over critics (clipped double Q on distributions)
+                next_quantiles = self.critic_target(data.next_observations, next_actions)
+                next_quantiles = reduce_twin_quantiles(next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net)
+                # Y = R + (1 - done) * gamma^k * Z(s', a'), shape (batch, M)
+                target = data.rewards + (1 - data.dones) * discounts * next_quantiles
+            current = self.critic(data.observations, data.actions)  # (batch, n_critics, n_quantiles)
+            if self.distributional:
+                # per sample: sum_k mean_ij rho_tau_i(Y_j - theta_ki)
+                per_sample = quantile_huber_loss(current, target, self._taus)
+            else:
+                # per sample: sum_k (Q_k - Y)^2
+                per_sample = (current - target[:, None, :]).pow(2).sum(dim=(1, 2))
+            # importance-sampling weights w_i correct the prioritized sampling: L = mean_i w_i l_i
+            critic_loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
+            critic_losses.append(critic_loss.detach())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            if update_priorities is not None:
+                with th.no_grad():
+                    # p_i = mean_k |mean_j Y_j - mean_i theta_ki| + epsilon
+                    td_error = (target.mean(dim=1, keepdim=True) - current.mean(dim=2)).abs().mean(dim=1)
+                    priorities = (td_error + self.priority_epsilon).cpu().numpy()
+                update_priorities(data.indices, priorities)
+                priorities_mean.append(priorities.mean())
+
+            if self._n_updates % self.policy_delay == 0:
+                # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1)
+                q_values = self.critic(data.observations, self.actor(data.observations), actor_members).mean(dim=2)
+                actor_loss = -q_values.min(dim=1).values.mean()
+                actor_losses.append(actor_loss.detach())
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward(inputs=self._actor_params)  # the critics get no gradient from this loss
+                self.actor.optimizer.step()
+                self._update_targets()
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if actor_losses:
+            self.logger.record("train/actor_loss", th.stack(actor_losses).mean().item())
+        self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
+        if priorities_mean:
+            self.logger.record("train/priority_mean", float(np.mean(priorities_mean)))
+        if hasattr(buffer, "beta"):
+            self.logger.record("train/beta", float(buffer.beta))
+
+    def _update_targets(self) -> None:
+        """theta' <- tau theta + (1 - tau) theta' for actor and critics; batch-norm statistics copied."""
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+        polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+    def learn(
+        self: SelfD4TD3,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "D4TD3",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfD4TD3:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save the model as SB3 does, atomically: into a temporary file in the same folder, then renamed."""
+        atomic_save(path, "zip", lambda target: super(D4TD3, self).save(target, exclude, include))
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Pickle the replay buffer (priorities included), atomically as :meth:`save`."""
+        atomic_save(path, "pkl", lambda target: super(D4TD3, self).save_replay_buffer(target))
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_taus", "_actor_params"]
+
+
+def _validate(args: dict[str, Any]) -> None:
+    """Raise a ValueError naming the first constructor argument that is out of range."""
+    checks = [
+        ("n_steps", args["n_steps"] >= 1, "an integer >= 1"),
+        ("n_quantiles", args["n_quantiles"] >= 1, "an integer >= 1"),
+        ("n_critics", args["n_critics"] >= 1, "an integer >= 1"),
+        ("policy_delay", args["policy_delay"] >= 1, "an integer >= 1"),
+        ("tau", 0 < args["tau"] <= 1, "in (0, 1]"),
+        ("target_policy_noise", args["target_policy_noise"] >= 0, ">= 0"),
+        ("target_noise_clip", args["target_noise_clip"] >= 0, ">= 0"),
+        ("exploration_noise", args["exploration_noise"] >= 0, ">= 0"),
+        ("priority_epsilon", args["priority_epsilon"] > 0, "> 0"),
+        ("twin_reduction", args["twin_reduction"] in TWIN_REDUCTIONS, f"one of {TWIN_REDUCTIONS}"),
+        ("actor_critic", args["actor_critic"] in ACTOR_CRITICS, f"one of {ACTOR_CRITICS}"),
+        ("buffer_size", args["buffer_size"] >= args["batch_size"], f">= batch_size ({args['batch_size']})"),
+        ("n_quantiles", args["distributional"] or args["n_quantiles"] == 1, "1 when distributional=False"),
+    ]
+    if args["twin_reduction"] == "truncate":
+        drop, n_quantiles = args["top_quantiles_to_drop_per_net"], args["n_quantiles"]
+        ok = 0 <= drop < n_quantiles
+        checks.append(("top_quantiles_to_drop_per_net", ok, f"in [0, n_quantiles - 1] = [0, {n_quantiles - 1}]"))
+    for name, ok, allowed in checks:
+        if not ok:
+            raise ValueError(f"{name} must be {allowed}, got {args[name]!r}")

@@ -1,0 +1,187 @@
+"""Policies for D4TD3 and D4PG: TD3's deterministic actor with an ensemble of quantile critics.
+
+All critics are evaluated together: each layer keeps its weights as one (n_critics, in, out) tensor and runs as a
+single batched matmul (``torch.baddbmm``), so two critics cost one kernel call per layer, not one per critic.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.td3.policies import TD3Policy
+from torch import nn
+
+
+class BatchedLinear(nn.Module):
+    """``n_members`` independent linear layers y_k = x_k W_k + b_k, stored as weight (K, in, out), bias (K, 1, out).
+
+    Initialised like :class:`torch.nn.Linear` (uniform in +-1/sqrt(in) for weights and biases).
+
+    :param n_members: number of independent layers K
+    :param in_features: input size
+    :param out_features: output size
+    :param fan_in: fan-in used for the initialisation bound (default ``in_features``)
+    """
+
+    def __init__(self, n_members: int, in_features: int, out_features: int, fan_in: int | None = None):
+        super().__init__()
+        self.n_members, self.in_features, self.out_features = n_members, in_features, out_features
+        bound = 1.0 / math.sqrt(fan_in or in_features) if (fan_in or in_features) > 0 else 0.0
+        self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: th.Tensor, n_members: int | None = None) -> th.Tensor:
+        """:param x: inputs, shape (K', batch, in); the first ``n_members`` (K' <= K) layers are applied."""
+        if n_members is None or n_members == self.n_members:  # no slice: its backward would allocate a full copy
+            return th.baddbmm(self.bias, x, self.weight)
+        return th.baddbmm(self.bias[:n_members], x, self.weight[:n_members])
+
+    def extra_repr(self) -> str:
+        return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class QuantileCriticEnsemble(BaseModel):
+    """``n_critics`` critics Z_k(s, a), each an MLP from (features, action) to ``n_quantiles`` values.
+
+    The first layer is split into a features part and an action part, [x, a] W = x W_x + a W_a (``layers[0]`` holds
+    W_x and the bias, ``action_weight`` W_a): the same result as concatenating, without the copy, and the actor's
+    gradient dQ/da never touches W_x.
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param net_arch: hidden layer sizes of every critic
+    :param features_extractor: network extracting features from observations
+    :param features_dim: number of features
+    :param activation_fn: activation function
+    :param normalize_images: whether to divide images by 255
+    :param n_critics: number of critics K
+    :param n_quantiles: number of quantiles N per critic (1 for a plain Q-value critic)
+    :param share_features_extractor: whether the features extractor is shared with the actor (then it gets no
+        gradient from the critic loss)
+    """
+
+    features_extractor: BaseFeaturesExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        n_critics: int = 2,
+        n_quantiles: int = 101,
+        share_features_extractor: bool = False,
+    ):
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
+        self.features_dim = features_dim
+        self.n_critics, self.n_quantiles = n_critics, n_quantiles
+        self.share_features_extractor = share_features_extractor
+        action_dim = get_action_dim(self.action_space)
+        sizes = [features_dim, *net_arch, n_quantiles]
+        first = BatchedLinear(n_critics, features_dim, sizes[1], fan_in=features_dim + action_dim)
+        self.layers = nn.ModuleList([first] + [BatchedLinear(n_critics, i, o) for i, o in itertools.pairwise(sizes[1:])])
+        bound = 1.0 / math.sqrt(features_dim + action_dim)
+        self.action_weight = nn.Parameter(th.empty(n_critics, action_dim, sizes[1]).uniform_(-bound, bound))
+        self.activation = activation_fn()
+        self._relu = activation_fn is nn.ReLU  # applied in place
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor, n_members: int | None = None) -> th.Tensor:
+        """Quantiles of the first ``n_members`` critics (all by default), shape (batch, n_members, n_quantiles)."""
+        k = n_members or self.n_critics
+        with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        # h_1 = x W_x + a W_a + b_1 for every critic, shape (K, batch, hidden)
+        w_a = self.action_weight if k == self.n_critics else self.action_weight[:k]
+        # (in place where autograd allows: baddbmm's backward needs its operands, not its result)
+        h = self.layers[0](features.expand(k, -1, -1), k).baddbmm_(actions.expand(k, -1, -1), w_a)
+        for layer in self.layers[1:]:
+            h = layer(th.relu_(h) if self._relu else self.activation(h), k)
+        return h.transpose(0, 1)
+
+
+class D4TD3Policy(TD3Policy):
+    """TD3's policy (actor, actor target) with a :class:`QuantileCriticEnsemble` critic and its target.
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param lr_schedule: learning rate schedule
+    :param net_arch: hidden layers, a list (actor and critics alike) or ``dict(pi=[...], qf=[...])``;
+        default [400, 300] as TD3
+    :param activation_fn: activation function
+    :param features_extractor_class: features extractor class
+    :param features_extractor_kwargs: keyword arguments of the features extractor
+    :param normalize_images: whether to divide images by 255
+    :param optimizer_class: optimizer class (Adam by default)
+    :param optimizer_kwargs: optimizer keyword arguments, besides the learning rate; Adam and AdamW get
+        ``fused=True`` unless ``fused`` or ``foreach`` is given
+    :param n_critics: number of critics (2: twin critics)
+    :param n_quantiles: quantiles per critic (1: a plain Q-value per critic)
+    :param share_features_extractor: share the features extractor between actor and critics
+    """
+
+    critic: QuantileCriticEnsemble
+    critic_target: QuantileCriticEnsemble
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        n_quantiles: int = 101,
+        share_features_extractor: bool = False,
+    ):
+        if n_critics < 1:
+            raise ValueError(f"n_critics must be an integer >= 1, got {n_critics}")
+        if n_quantiles < 1:
+            raise ValueError(f"n_quantiles must be an integer >= 1, got {n_quantiles}")
+        self.n_quantiles = n_quantiles  # read by make_critic() during TD3Policy.__init__
+        optimizer_kwargs = dict(optimizer_kwargs or {})
+        if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & optimizer_kwargs.keys():
+            optimizer_kwargs["fused"] = True  # one pass over the parameters instead of ~10 (same update rule)
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            share_features_extractor=share_features_extractor,
+        )
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> QuantileCriticEnsemble:
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return QuantileCriticEnsemble(**critic_kwargs, n_quantiles=self.n_quantiles).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(n_quantiles=self.n_quantiles)
+        return data
+
+
+MlpPolicy = D4TD3Policy
