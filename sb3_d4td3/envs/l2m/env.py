@@ -38,7 +38,7 @@ from sb3_d4td3.envs.l2m import model as l2m_model
 from sb3_d4td3.envs.l2m.body import GRF_SENSOR_XML, GRF_SENSORS, BodyReader
 from sb3_d4td3.envs.l2m.observation import N_BODY, N_FIELD, dict_space, obs_to_dict
 from sb3_d4td3.envs.l2m.render import Rendering
-from sb3_d4td3.envs.l2m.reward import FootstepReward
+from sb3_d4td3.envs.l2m.reward import REWARD_TERMS, FootstepReward
 from sb3_d4td3.envs.l2m.target_field import CENTRE, TargetField
 
 DT = 0.01  # s per env step
@@ -47,6 +47,7 @@ DIFFICULTIES = (0, 1, 2, 3)
 TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: 2500}
 OBSERVATION_MODES = ("full", "compact")
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
+_INFO_KEYS = {k: f"reward_{k}" for k in REWARD_TERMS}
 _TO_GLOBAL = np.array([1.0, -1.0, 1.0])  # (tx, tz, ty) -> (x fwd, y left, z up)
 _FIELD_AT_PELVIS = [CENTRE, N_FIELD // 2 + CENTRE]  # v_tgt_field (fwd, left) at local (0, 0)
 INIT_POSE_FIELDS = (
@@ -209,9 +210,7 @@ class L2MWalkAroundEnv(gym.Env):
         self.field.reset(self.np_random, self._reader.position)
         self.rewarder.reset()
         self._rendering.reset()
-        terms = dict.fromkeys(("alive", "footstep_duration", "footstep_velocity", "footstep_effort"), 0.0)
-        terms.update(target_bonus=0.0, time_limit_bonus=0.0)
-        return self._observation(), self._info(terms, False)
+        return self._observation(), self._info(dict.fromkeys(REWARD_TERMS, 0.0), False)
 
     def step(self, action: Any):
         """Hold the 22 excitations (clipped to [0, 1]) for 0.01 s."""
@@ -268,7 +267,7 @@ class L2MWalkAroundEnv(gym.Env):
         return c.astype(np.float32)
 
     def _info(self, terms: dict[str, float], new_footstep: bool) -> dict[str, Any]:
-        info = {f"reward_{k}": v for k, v in terms.items()}
+        info = {_INFO_KEYS[k]: v for k, v in terms.items()}
         info["reward_footstep"] = terms["footstep_duration"] + terms["footstep_velocity"] + terms["footstep_effort"]
         info.update(
             footsteps=self.rewarder.n_footsteps,

@@ -49,11 +49,10 @@ def sink_velocity(points: np.ndarray, p_sink: np.ndarray, d_sink: float, phi0: f
     :return: velocities (N, 2); zero at the sink itself
     """
     delta = np.asarray(p_sink, dtype=np.float64) - np.asarray(points, dtype=np.float64)
-    d = np.hypot(delta[:, 0], delta[:, 1])
-    mag = np.sin(d * (2.0 * np.pi / d_sink) + phi0)
-    mag *= 0.5
-    mag += 1.3
-    mag[d > d_sink + 1.0] = 1.8
+    d = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+    mag = np.full_like(d, 1.8)  # d > d_sink + 1
+    mid = (d > 1.0) & (d <= d_sink + 1.0)
+    mag[mid] = 1.3 + 0.5 * np.sin(d[mid] * (2.0 * np.pi / d_sink) + phi0)  # sin only where needed (costly)
     near = d <= 1.0
     mag[near] = d[near] * (1.3 + 0.5 * math.sin(phi0 + 2.0 * math.pi / d_sink))
     np.divide(mag, d, out=mag, where=d > 0)  # |v| / d; at the sink itself mag is already 0
