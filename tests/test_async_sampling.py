@@ -14,7 +14,9 @@ ray = pytest.importorskip("ray")
 
 from stable_baselines3 import TD3  # noqa: E402
 from stable_baselines3.common.buffers import NStepReplayBuffer  # noqa: E402
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.logger import configure  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from sb3_d4td3.distributed import SamplerError, learn_async  # noqa: E402
@@ -158,6 +160,42 @@ def test_restarts_run_out_names_the_sampler(backend):
     with pytest.raises(SamplerError, match=r"sampler \d died 2 times \(max_restarts=1\)") as error:
         learn_async(model, 2000, env=env_fn, n_samplers=2, backend=backend, chunk_steps=16, max_restarts=1)
     assert error.value.sampler in (0, 1)
+
+
+def test_d4td3_learns_pendulum_asynchronously():
+    from sb3_d4td3 import D4TD3
+
+    model = D4TD3(
+        "MlpPolicy", "Pendulum-v1", learning_starts=1000, batch_size=128, n_quantiles=25,
+        policy_kwargs={"net_arch": [64, 64]}, seed=1,
+    )  # fmt: skip
+    learn_async(model, 6000, n_samplers=2, backend="ray", weight_sync_interval=200, log_interval=None)
+    assert model.num_timesteps == 6000 and model._n_updates == 5000
+    mean_reward, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=10)
+    assert mean_reward >= -400
+
+
+def test_d4pg_callbacks_logs_progress_bar_checkpoints(tmp_path):
+    from sb3_d4td3 import D4PG
+
+    kwargs = {"learning_starts": 100, "batch_size": 32, "n_quantiles": 5, "policy_kwargs": {"net_arch": [8]}}
+    model = D4PG("MlpPolicy", "Pendulum-v1", **kwargs)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    checkpoints = CheckpointCallback(save_freq=200, save_path=str(tmp_path), save_replay_buffer=True)
+    learn_async(model, 600, n_samplers=2, backend="local", chunk_steps=50, weight_sync_interval=100, log_interval=1,
+                callback=checkpoints, progress_bar=True)  # fmt: skip
+    assert model.num_timesteps == 600 and model._n_updates == 500
+    columns = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("async/sampler_steps_per_s", "async/updates_per_s", "async/sampler_1_version", "rollout/ep_rew_mean"):
+        assert key in columns
+    assert all((tmp_path / f"rl_model_{steps}_steps.zip").exists() for steps in (200, 400, 600))
+    buffer_model = D4PG.load(tmp_path / "rl_model_600_steps.zip")
+    buffer_model.load_replay_buffer(tmp_path / "rl_model_replay_buffer_600_steps.pkl")
+    assert buffer_model.replay_buffer.size() == 600
+    model.save(tmp_path / "final.zip")
+    loaded = D4PG.load(tmp_path / "final.zip")
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
 def test_bad_arguments():

@@ -18,7 +18,9 @@ from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_wrapper
 
 from sb3_d4td3.distributed.learner import AsyncTrainer
-from sb3_d4td3.distributed.pools import LocalSamplerPool, RaySamplerPool, SamplerPool
+from sb3_d4td3.distributed.local_pool import LocalSamplerPool
+from sb3_d4td3.distributed.pools import SamplerPool
+from sb3_d4td3.distributed.ray_pool import RaySamplerPool
 from sb3_d4td3.distributed.sampler import MonitoredEnvFn, SamplerSpec
 
 BACKENDS = ("ray", "local")

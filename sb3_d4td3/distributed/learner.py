@@ -89,8 +89,9 @@ class AsyncTrainer:
                     and issued < budget
                     and issued + chunk <= warmup + stats.updates / self.ratio + self.ahead
                 ):
-                    pool.submit(i, self.chunk_steps, start_steps + issued < model.learning_starts, chunk)
-                    issued += chunk
+                    steps = min(self.chunk_steps, -(-(budget - issued) // self.n_envs))  # the last chunk may be short
+                    pool.submit(i, steps, start_steps + issued < model.learning_starts, steps * self.n_envs)
+                    issued += steps * self.n_envs
 
         feed()
         while not self._stop:
