@@ -83,7 +83,9 @@ def test_zoo_modules_are_patched_on_import():
 
 
 def test_stock_cli_lists_the_algorithms():
-    assert "ppo_lstm,d4td3,d4pg}" in run(["-m", "rl_zoo3.train", "--help"], ROOT).stdout
+    console_script = Path(sys.executable).with_name("rl_zoo3")  # `rl_zoo3 train --help`, through the venv's python
+    args = [str(console_script), "train", "--help"] if console_script.is_file() else ["-m", "rl_zoo3.train", "--help"]
+    assert "ppo_lstm,d4td3,d4pg}" in run(args, ROOT).stdout
     assert "d4td3" not in run(["-m", "rl_zoo3.train", "--help"], ROOT, no_hook=True).stdout
 
 
