@@ -183,9 +183,13 @@ def test_samplers_build_valid_models_and_match_their_converter(sampler, td3_part
 def test_fallback_without_the_hook(tmp_path):
     conf = str(ROOT / "hyperparams" / "d4pg.yml")
     tiny = ["learning_starts:100", "buffer_size:1000", "batch_size:32", "policy_kwargs:dict(net_arch=[32])"]
+    tiny.append("replay_buffer_class:'NStepPrioritizedReplayBuffer'")  # a name the patch puts in the zoo's eval namespace
     train = ["-m", "sb3_d4td3.zoo", "train", "--algo", "d4pg", "--env", "Pendulum-v1", "--conf-file", conf]
     run([*train, "-n", "250", "--eval-freq", "-1", "-f", "logs", "-params", *tiny], tmp_path, no_hook=True)
-    assert (tmp_path / "logs" / "d4pg" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    run_dir = tmp_path / "logs" / "d4pg" / "Pendulum-v1_1"
+    assert (run_dir / "Pendulum-v1.zip").is_file()
+    config = yaml.load((run_dir / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert config["replay_buffer_class"] == "NStepPrioritizedReplayBuffer"
     enjoy = ["-m", "sb3_d4td3.zoo", "enjoy", "--algo", "d4pg", "--env", "Pendulum-v1", "-f", "logs", "-n", "210"]
     assert "Episode Reward" in run([*enjoy, "--no-render"], tmp_path, no_hook=True).stdout
     bad = subprocess.run([sys.executable, "-m", "sb3_d4td3.zoo", "fly"], capture_output=True, text=True, timeout=60)
