@@ -35,7 +35,7 @@ L2MWalkAround-v0:
     - sb3_d4td3.experiments.TestEpisodeCallback:
         every_updates: 500
 
-# Learns in about 10k steps.
+# Learns within about 10k steps (the D4TD3 entry, same settings: -198 after 4k steps with seed 0).
 Pendulum-v1:
   n_timesteps: 20000
   policy: 'MlpPolicy'

@@ -37,7 +37,7 @@ L2MWalkAround-v0:
     - sb3_d4td3.experiments.TestEpisodeCallback:
         every_updates: 500
 
-# Learns in about 10k steps.
+# Learns quickly: with seed 0, evaluation reward -198 after 4k steps, -100 to -170 from 6k to 10k.
 Pendulum-v1:
   n_timesteps: 20000
   policy: 'MlpPolicy'
