@@ -98,6 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     n_steps, repeats = (2_000, 1) if args.quick else (10_000, 5)
     workers, seconds = ((1, 2), 1.0) if args.quick else ((1, 2, 4, 22), 5.0)
 
+    load_before = os.getloadavg()[0]
     env = L2MWalkAroundEnv()
     wrapped = gym.make("L2MWalkAround-v0")
     actions = _actions(n_steps)
@@ -122,7 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     vec = {n: vec_steps_per_s(n, seconds) for n in workers}
 
     overhead, overhead_cpu = raw_rate / env_rate, raw_cpu / env_cpu
+    load = (load_before, os.getloadavg()[0])
     data = {
+        "load_average_1min_before_after": load,
         "n_steps": n_steps,
         "repeats": repeats,
         "episodes_per_run": episodes,
@@ -160,6 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     table = "# L2MWalkAround-v0 speed (one core per process)\n\n" + "\n".join(rows)
     table += f"\n\nMedians of {repeats} interleaved runs of {n_steps} random-action steps ({episodes} episodes each)."
     table += f" SubprocVecEnv: {seconds:g} s of random actions per configuration on {os.cpu_count()} cores."
+    table += f" Load average (1 min) before / after: {load[0]:.1f} / {load[1]:.1f}."
     write_results("env_speed_quick" if args.quick else "env_speed", data, table)
 
 

@@ -89,30 +89,32 @@ class BodyReader:
         assert len(BODY_OBS_NAMES) == 97
         # the sensors give each foot's net contact force on the floor, world frame
         adr = [model.sensor_adr[_id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)] for n in GRF_SENSORS]
-        self._grf = np.concatenate([np.arange(a, a + 3) for a in adr])
-        self.foot_force = np.zeros((2, 3))  # force of the ground on each foot, world frame (N)
+        grf = np.concatenate([np.arange(a, a + 3) for a in adr])
+        self._grf = slice(int(grf[0]), int(grf[0]) + 6) if np.array_equal(grf, grf[0] + np.arange(6)) else grf
+        self.foot_up = (0.0, 0.0)  # upward ground force on the right and left foot (N)
         self.position = np.zeros(2)  # pelvis (x, y), global
         self.velocity = np.zeros(2)
         self.yaw = 0.0
 
     def ground_forces(self, data: mujoco.MjData) -> np.ndarray:
         """Force of the floor on each foot (2, 3), world frame (N), from the two contact sensors."""
-        np.negative(data.sensordata[self._grf], out=self.foot_force.reshape(-1))
-        return self.foot_force
+        return -data.sensordata[self._grf].reshape(2, 3)
 
     def read(self, data: mujoco.MjData, out: np.ndarray) -> None:
         """Fill ``out`` (97,) with the body values of the current state (after ``mj_forward``)."""
         qpos, qvel = data.qpos, data.qvel
         x, y, vx, vy = qpos[self._qtx], -qpos[self._qtz], qvel[self._vtx], -qvel[self._vtz]
-        self.position[:] = x, y
-        self.velocity[:] = vx, vy
+        pos, vel = self.position, self.velocity
+        pos[0], pos[1], vel[0], vel[1] = x, y, vx, vy
         self.yaw = yaw = float(qpos[self._qrot])
         c, s = math.cos(yaw), math.sin(yaw)
-        (rx, ry, rz), (lx, ly, lz) = self.ground_forces(data).tolist()
+        # the sensors give each foot's force on the floor: the floor's force on the foot is its negative
+        rx, ry, rz, lx, ly, lz = data.sensordata[self._grf].tolist()
+        self.foot_up = (-rz, -lz)
         src, sl = self._src, self._slices
         src[sl[0]], src[sl[1]] = qpos, qvel
         src[sl[2]], src[sl[3]], src[sl[4]] = data.actuator_force, data.actuator_length, data.actuator_velocity
-        w = 1.0 / BODY_WEIGHT
+        w = -1.0 / BODY_WEIGHT
         # GRF (fwd, lateral, up) / BW in the heading frame: right leg lateral = right, left leg lateral = left
         src[sl[5]] = (
             (c * rx + s * ry) * w, (s * rx - c * ry) * w, rz * w,

@@ -233,7 +233,7 @@ class L2MWalkAroundEnv(gym.Env):
         reached = self.field.update(reader.position, self.np_random) if not unstable else False
         act = self.data.act
         reward, terms, new = self.rewarder.step(
-            reader.foot_force[:, 2], float(np.dot(act, act)), reader.velocity, self._v_tgt, reached, fallen, at_limit
+            reader.foot_up, float(np.dot(act, act)), reader.velocity, self._v_tgt, reached, fallen, at_limit
         )
         if reached:
             self._field_obs()
@@ -269,14 +269,12 @@ class L2MWalkAroundEnv(gym.Env):
     def _info(self, terms: dict[str, float], new_footstep: bool) -> dict[str, Any]:
         info = {_INFO_KEYS[k]: v for k, v in terms.items()}
         info["reward_footstep"] = terms["footstep_duration"] + terms["footstep_velocity"] + terms["footstep_effort"]
-        info.update(
-            footsteps=self.rewarder.n_footsteps,
-            new_footstep=new_footstep,
-            targets_reached=self.field.targets_reached,
-            pelvis_pos=self.data.qpos[self._pos_idx] * _TO_GLOBAL,  # (x fwd, y left, z up)
-            pelvis_vel=self.data.qvel[self._vel_idx] * _TO_GLOBAL,
-            v_tgt=self._v_tgt,
-        )
+        info["footsteps"] = self.rewarder.n_footsteps
+        info["new_footstep"] = new_footstep
+        info["targets_reached"] = self.field.targets_reached
+        info["pelvis_pos"] = self.data.qpos[self._pos_idx] * _TO_GLOBAL  # (x fwd, y left, z up)
+        info["pelvis_vel"] = self.data.qvel[self._vel_idx] * _TO_GLOBAL
+        info["v_tgt"] = self._v_tgt
         if self.difficulty > 0:
             info["p_sink"] = self.field.p_sink.copy()
         return info

@@ -35,6 +35,7 @@ CONSTANT_VELOCITY = (1.4, 0.0)  # m/s, difficulty 0
 _c = np.arange(GRID_N) * GRID_SPACING - (GRID_N // 2) * GRID_SPACING
 #: Local observation grid points (121, 2), x (forward) outer, y (left) inner, as in the 339-vector layout.
 LOCAL_GRID = np.stack(np.meshgrid(_c, _c, indexing="ij"), axis=-1).reshape(-1, 2)
+_GRID_REACH = (GRID_N // 2) * GRID_SPACING * math.sqrt(2.0) / MAP_SPACING + 1.0  # in map cells, with a margin
 #: Row of LOCAL_GRID at the pelvis (local (0, 0)).
 CENTRE = (GRID_N // 2) * GRID_N + GRID_N // 2
 
@@ -97,13 +98,18 @@ class _Interpolator:
         self.g = np.empty((4, 2, n))
         self.tmp = np.empty((2, n))
 
-    def __call__(self, coef: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Values at fractional node indices ``u`` (2, n) (overwritten), clamped to the map, into ``out`` (2, n)."""
+    def __call__(self, coef: np.ndarray, u: np.ndarray, out: np.ndarray, inside: bool = False) -> np.ndarray:
+        """Values at fractional node indices ``u`` (2, n) (overwritten), clamped to the map, into ``out`` (2, n).
+
+        ``inside=True`` promises that every point lies strictly inside the map (no clamping needed).
+        """
         i, t, g, tmp = self.i, self.t, self.g, self.tmp
-        np.maximum(u, 0.0, out=u)
-        np.minimum(u, MAP_N - 1.0, out=u)
+        if not inside:
+            np.maximum(u, 0.0, out=u)
+            np.minimum(u, MAP_N - 1.0, out=u)
         np.copyto(i, u, casting="unsafe")  # floor, as u >= 0
-        np.minimum(i, MAP_N - 2, out=i)
+        if not inside:
+            np.minimum(i, MAP_N - 2, out=i)
         np.subtract(u, i, out=t)
         np.multiply(i[0], MAP_N, out=self.k)
         self.k += i[1]
@@ -214,8 +220,12 @@ class TargetField:
         rot = self._rot
         rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1] = c, -s, s, c
         u = np.matmul(rot, self._grid, out=self._u)  # fractional node indices of R(yaw) local + p
-        u += ((position - self.lower) * (1.0 / MAP_SPACING))[:, None]
-        v = self._interp(self._coef, u, self._v)
+        offset = (position - self.lower) * (1.0 / MAP_SPACING)
+        u += offset[:, None]
+        # the grid reaches 5 sqrt(2) m from the pelvis: no clamping while that stays inside the map
+        margin = (MAP_N - 1.0) / 2 - _GRID_REACH - abs(offset[0] - (MAP_N - 1.0) / 2)
+        inside = margin > 0 and (MAP_N - 1.0) / 2 - _GRID_REACH - abs(offset[1] - (MAP_N - 1.0) / 2) > 0
+        v = self._interp(self._coef, u, self._v, inside)
         if out is None:
             out = np.empty(2 * len(LOCAL_GRID))
         np.matmul(self._rot_t, v, out=out.reshape(2, -1))  # R(-yaw) v, component-major as the obs
@@ -230,8 +240,8 @@ class TargetField:
         """
         if self.targets_reached >= self.n_targets:
             return False
-        pos = np.asarray(position, dtype=np.float64)
-        if math.hypot(*(self.p_sink - pos)) < TARGET_RADIUS:
+        x, y = float(position[0]), float(position[1])
+        if math.hypot(self.p_sink[0] - x, self.p_sink[1] - y) < TARGET_RADIUS:
             self.t_target += self.dt
         else:
             self.t_target = 0.0
@@ -239,5 +249,5 @@ class TargetField:
             return False
         self.targets_reached += 1
         if self.targets_reached < self.n_targets:
-            self._new_sink(rng, pos)
+            self._new_sink(rng, np.array([x, y]))
         return True
