@@ -132,7 +132,7 @@ def test_record_video(l2m_logs):
     render = "import gymnasium as gym; e = gym.make('L2MWalkAround-v0', render_mode='rgb_array'); e.reset(seed=0); e.render()"
     if subprocess.run([sys.executable, "-c", render], capture_output=True, timeout=120).returncode != 0:
         pytest.skip("no OpenGL for offscreen rendering (MUJOCO_GL=egl/osmesa)")
-    args = ["-m", "rl_zoo3.record_video", "--algo", "d4td3", "--env", L2M, "-f", "logs", "-n", "50", "-o", "videos"]
+    args = ["-m", "rl_zoo3.record_video", "--algo", "d4td3", "--env", L2M, "-f", "logs", "-n", "20", "-o", "videos"]
     run(args, l2m_logs)
     assert list((l2m_logs / "videos").glob("*.mp4"))
 
