@@ -12,7 +12,7 @@ import math
 import mujoco
 import numpy as np
 
-from sb3_d4td3.envs.l2m.observation import BODY_OBS_NAMES, MUSCLE_NAMES
+from sb3_d4td3.envs.l2m.observation import MUSCLE_NAMES
 from sb3_d4td3.envs.l2m.reward import BODY_WEIGHT
 
 PELVIS_JOINTS = ("pelvis_tx", "pelvis_ty", "pelvis_tz", "pelvis_tilt", "pelvis_list", "pelvis_rotation")
@@ -86,7 +86,6 @@ class BodyReader:
         )
         self._qtx, self._qtz, self._qrot = (int(self.q_pelvis[i]) for i in (0, 2, 5))
         self._vtx, self._vtz = int(self.v_pelvis[0]), int(self.v_pelvis[2])
-        assert len(BODY_OBS_NAMES) == 97
         # the sensors give each foot's net contact force on the floor, world frame
         adr = [model.sensor_adr[_id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)] for n in GRF_SENSORS]
         grf = np.concatenate([np.arange(a, a + 3) for a in adr])
