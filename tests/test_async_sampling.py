@@ -10,6 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+# Single-node Ray: its processes talk over 127.0.0.1 only (Ray otherwise picks the machine's own address).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip("ray")
 
 from stable_baselines3 import TD3  # noqa: E402
@@ -27,7 +29,7 @@ GAMMA, N_STEPS, CHUNK = 0.9, 5, 8
 @pytest.fixture(scope="module", autouse=True)
 def ray_session():
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import this module
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
 

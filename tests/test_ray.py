@@ -1,11 +1,14 @@
 """RayVecEnv: a drop-in for SubprocVecEnv (same results step for step), its methods, and errors naming the worker."""
 
+import os
 import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
+# Single-node Ray: its processes talk over 127.0.0.1 only (Ray otherwise picks the machine's own address).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip("ray")
 
 from stable_baselines3 import TD3  # noqa: E402
@@ -19,7 +22,7 @@ from sb3_d4td3.common.ray_vec_env import RayVecEnv, RayWorkerError  # noqa: E402
 def ray_session():
     # Ray workers cannot import this test module: send its functions and classes by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
 

@@ -23,18 +23,19 @@ def import_ray() -> ModuleType:
 
 
 def init_ray(address: str | None = None, ray_init_kwargs: dict[str, Any] | None = None) -> ModuleType:
-    """Connect to Ray once: to the cluster at ``address`` (``"auto"``, ``"127.0.0.1:6379"``, ``"ray://..."``),
-    or, with ``address=None`` and no ``RAY_ADDRESS`` set, to a new local instance. A Ray session the caller already
-    started with ``ray.init`` is reused as it is.
+    """Connect to Ray once: to the cluster at ``address`` (``"HOST:PORT"``, ``"ray://..."``, or ``"auto"`` for the
+    cluster that ``ray start`` runs on this machine), or, with ``address=None`` and no ``RAY_ADDRESS`` set, to a new
+    local instance. A Ray session the caller already started with ``ray.init`` is reused as it is.
 
-    :param address: Address of an existing Ray cluster, or None for a local instance.
+    :param address: Address of an existing Ray cluster, or None for ``RAY_ADDRESS`` or else a new local instance.
     :param ray_init_kwargs: Extra keyword arguments for ``ray.init`` (``num_cpus``, ``runtime_env``, ...).
     :return: The ``ray`` module.
     """
     ray = import_ray()
     if not ray.is_initialized():
         kwargs = {"include_dashboard": False, "log_to_driver": True, **(ray_init_kwargs or {})}
-        ray.init(address=address, **kwargs)
+        # Ray's own None would also join a cluster started earlier on this machine (even a stale one): be explicit.
+        ray.init(address=address or os.environ.get("RAY_ADDRESS") or "local", **kwargs)
     return ray
 
 

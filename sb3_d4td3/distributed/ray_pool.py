@@ -22,6 +22,12 @@ class _RaySampler(Sampler):
         # A restarted actor must not replay the episodes of its first life: fresh entropy.
         return None if restarted else seed
 
+    def node(self) -> str:
+        """IP address of the node this sampler runs on."""
+        import ray
+
+        return ray.util.get_node_ip_address()
+
 
 class RaySamplerPool(SamplerPool):
     """Samplers as Ray actors, restarted by Ray (``max_restarts``); placed by ``actor_options`` (SPREAD by default).
