@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import torch as th
 
+from sb3_d4td3.common import quantile_huber
 from sb3_d4td3.common.losses import (
     quantile_huber_loss,
     quantile_huber_loss_broadcast,
     quantile_midpoints,
     reduce_twin_quantiles,
 )
-from sb3_d4td3.common.quantile_huber import rho_sums_torch
 
 
 def direct_loss(current: np.ndarray, target: np.ndarray, kappa: float) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +54,7 @@ CASES = [  # seed, batch, n_critics, n_quantiles, n_targets, scale, offset, kapp
 
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("with_weights", [False, True])
-def test_quantile_huber_loss_matches_direct_formula(case, with_weights):
+def test_quantile_huber_loss_matches_direct_formula(case, with_weights, monkeypatch):
     seed, batch, n_critics, n_quantiles, n_targets, scale, offset, kappa = case
     current, target = random_case(seed, batch, n_critics, n_quantiles, n_targets, scale, offset)
     weights = th.rand(batch, generator=th.Generator().manual_seed(seed)) if with_weights else th.ones(batch)
@@ -68,21 +68,19 @@ def test_quantile_huber_loss_matches_direct_formula(case, with_weights):
     weighted_grad = expected_grad * weights.numpy()[:, None, None] / batch
     np.testing.assert_allclose(current.grad.numpy(), weighted_grad, rtol=2e-5, atol=1e-6)
 
-    # the broadcast version and the generic torch kernel (used off the CPU) agree too
+    # the broadcast version and the binary-search brackets (used off the CPU) agree too
     np.testing.assert_allclose(
         quantile_huber_loss_broadcast(current, target, kappa=kappa).detach().numpy(), expected_loss, rtol=2e-5, atol=1e-5
     )
-    centre = target.mean(dim=1, keepdim=True)
-    theta = (current.detach().reshape(batch, -1) - centre).contiguous()
-    taus = quantile_midpoints(n_quantiles).repeat(n_critics)
-    loss_sum, grad_sum = rho_sums_torch(theta, target - centre, taus, kappa, True)
+    monkeypatch.setattr(quantile_huber, "_CPU_MERGE", False)
+    loss_sum, grad_sum = quantile_huber.rho_sums(current.detach(), target, quantile_midpoints(n_quantiles), kappa, 1.0, True)
     scale_ij = n_quantiles * n_targets
     np.testing.assert_allclose(loss_sum.numpy() / scale_ij, expected_loss, rtol=2e-5, atol=1e-5)
-    np.testing.assert_allclose(grad_sum.numpy().reshape(current.shape) / scale_ij, expected_grad, rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(grad_sum.numpy() / scale_ij, expected_grad, rtol=2e-5, atol=1e-6)
 
 
 def test_quantile_huber_loss_full_size_matches_broadcast_and_gradient_flows_only_to_current():
-    current, target = random_case(7, 64, 2, 101, 101, 5.0, -200.0)
+    current, target = random_case(7, 150, 2, 101, 101, 5.0, -200.0)  # several blocks of rows, the last one partial
     current.requires_grad_(True)
     fast = quantile_huber_loss(current, target)
     slow = quantile_huber_loss_broadcast(current.double(), target.double())

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch as th
 
-from sb3_d4td3.common.quantile_huber import rho_sums_numpy, rho_sums_torch
+from sb3_d4td3.common.quantile_huber import rho_sums
 
 TWIN_REDUCTIONS = ("lower_mean", "quantile_min", "truncate")
 
@@ -69,24 +69,12 @@ class _SortedQuantileHuber(th.autograd.Function):
 
     @staticmethod
     def forward(ctx, current: th.Tensor, target: th.Tensor, taus: th.Tensor, kappa: float) -> th.Tensor:
-        batch, n_critics, n_quantiles = current.shape
-        # Centre on the per-sample target mean (u = y - theta is translation invariant) to keep prefix sums small.
-        centre = target.mean(dim=1, keepdim=True)  # (B, 1)
-        y = (target - centre).float().contiguous()  # (B, M)
-        theta = (current.detach().reshape(batch, n_critics * n_quantiles) - centre).float().contiguous()  # (B, K N)
-        tau = taus.float().repeat(n_critics)  # tau_i of every (k, i)
         want_grad = ctx.needs_input_grad[0]
-        if current.device.type == "cpu":
-            loss, grad = (
-                None if v is None else th.from_numpy(v)
-                for v in rho_sums_numpy(theta.numpy(), y.numpy(), tau.numpy(), kappa, want_grad)
-            )
-        else:
-            loss, grad = rho_sums_torch(theta, y, tau, kappa, want_grad)
-        scale = 1.0 / (n_quantiles * target.shape[1])  # mean over (i, j) of each critic, summed over critics
+        scale = 1.0 / (current.shape[2] * target.shape[1])  # mean over (i, j) of each critic, summed over critics
+        loss, grad = rho_sums(current.detach(), target, taus, kappa, scale, want_grad)
         if want_grad:
-            ctx.save_for_backward((grad * scale).to(current.dtype).view(batch, n_critics, n_quantiles))
-        return (loss * scale).to(current.dtype)
+            ctx.save_for_backward(grad.to(current.dtype))
+        return loss.to(current.dtype)
 
     @staticmethod
     def backward(ctx, grad_output: th.Tensor):
