@@ -74,8 +74,14 @@ def test_batched_critics_equal_separate_linear_stacks(n_critics):
         th.testing.assert_close(grad["layers.0.bias"][k, 0], b0)
         th.testing.assert_close(grad["layers.1.weight"][k], w1.T)
         th.testing.assert_close(grad["layers.2.bias"][k, 0], b2)
-    # the first critic alone (TD3's actor_critic="first")
+    # the first critic alone (TD3's actor_critic="first"), and Q = mean over quantiles from the averaged last layer
     th.testing.assert_close(ensemble(obs, actions, n_members=1)[:, 0], expected[:, 0])
+    th.testing.assert_close(ensemble.q_values(obs, actions), expected.mean(dim=2))
+    th.testing.assert_close(ensemble.q_values(obs, actions, n_members=1), expected[:, :1].mean(dim=2))
+    (grad_q,) = th.autograd.grad(ensemble.q_values(obs, actions).min(dim=1).values.sum(), actions)
+    expected = th.stack([net(th.cat([obs, actions], dim=1)) for net in separate], dim=1)
+    (grad_ref,) = th.autograd.grad(expected.mean(dim=2).min(dim=1).values.sum(), actions)
+    th.testing.assert_close(grad_q, grad_ref)
 
 
 def _evaluate(model, n_episodes=10):
@@ -131,6 +137,7 @@ def test_exploration_noise_options():
 BAD_ARGUMENTS = [
     ("n_steps", {"n_steps": 0}),
     ("n_quantiles", {"n_quantiles": 0}),
+    ("n_quantiles", {"n_quantiles": 2.5}),
     ("n_quantiles", {"distributional": False, "n_quantiles": 5}),
     ("n_critics", {"n_critics": 0}),
     ("n_critics", {"policy_kwargs": {"n_critics": 0}}),
@@ -139,6 +146,7 @@ BAD_ARGUMENTS = [
     ("buffer_size", {"buffer_size": 16, "batch_size": 32}),
     ("policy_delay", {"policy_delay": 0}),
     ("tau", {"tau": 0.0}),
+    ("tau", {"tau": float("nan")}),
     ("tau", {"tau": 1.5}),
     ("target_policy_noise", {"target_policy_noise": -0.1}),
     ("target_noise_clip", {"target_noise_clip": -1.0}),

@@ -18,13 +18,12 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
 
 from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer
-from sb3_d4td3.common.losses import TWIN_REDUCTIONS, quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
+from sb3_d4td3.common.losses import quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
 from sb3_d4td3.common.safe_io import atomic_save
+from sb3_d4td3.d4td3.checks import validate_arguments
 from sb3_d4td3.d4td3.policies import D4TD3Policy, MlpPolicy
 
 SelfD4TD3 = TypeVar("SelfD4TD3", bound="D4TD3")
-
-ACTOR_CRITICS = ("lower_mean", "first")
 
 
 class D4TD3(TD3):
@@ -134,7 +133,7 @@ class D4TD3(TD3):
         n_critics = policy_kwargs.setdefault("n_critics", n_critics)
         n_quantiles = policy_kwargs.get("n_quantiles", n_quantiles)
         n_quantiles = policy_kwargs["n_quantiles"] = (101 if distributional else 1) if n_quantiles is None else n_quantiles
-        _validate(locals())
+        validate_arguments(locals())
         super().__init__(
             policy,
             env,
@@ -248,7 +247,7 @@ class D4TD3(TD3):
 
             if self._n_updates % self.policy_delay == 0:
                 # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1)
-                q_values = self.critic(data.observations, self.actor(data.observations), actor_members).mean(dim=2)
+                q_values = self.critic.q_values(data.observations, self.actor(data.observations), actor_members)
                 actor_loss = -q_values.min(dim=1).values.mean()
                 actor_losses.append(actor_loss.detach())
                 self.actor.optimizer.zero_grad()
@@ -298,29 +297,3 @@ class D4TD3(TD3):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_taus", "_actor_params"]
-
-
-def _validate(args: dict[str, Any]) -> None:
-    """Raise a ValueError naming the first constructor argument that is out of range."""
-    checks = [
-        ("n_steps", args["n_steps"] >= 1, "an integer >= 1"),
-        ("n_quantiles", args["n_quantiles"] >= 1, "an integer >= 1"),
-        ("n_critics", args["n_critics"] >= 1, "an integer >= 1"),
-        ("policy_delay", args["policy_delay"] >= 1, "an integer >= 1"),
-        ("tau", 0 < args["tau"] <= 1, "in (0, 1]"),
-        ("target_policy_noise", args["target_policy_noise"] >= 0, ">= 0"),
-        ("target_noise_clip", args["target_noise_clip"] >= 0, ">= 0"),
-        ("exploration_noise", args["exploration_noise"] >= 0, ">= 0"),
-        ("priority_epsilon", args["priority_epsilon"] > 0, "> 0"),
-        ("twin_reduction", args["twin_reduction"] in TWIN_REDUCTIONS, f"one of {TWIN_REDUCTIONS}"),
-        ("actor_critic", args["actor_critic"] in ACTOR_CRITICS, f"one of {ACTOR_CRITICS}"),
-        ("buffer_size", args["buffer_size"] >= args["batch_size"], f">= batch_size ({args['batch_size']})"),
-        ("n_quantiles", args["distributional"] or args["n_quantiles"] == 1, "1 when distributional=False"),
-    ]
-    if args["twin_reduction"] == "truncate":
-        drop, n_quantiles = args["top_quantiles_to_drop_per_net"], args["n_quantiles"]
-        ok = 0 <= drop < n_quantiles
-        checks.append(("top_quantiles_to_drop_per_net", ok, f"in [0, n_quantiles - 1] = [0, {n_quantiles - 1}]"))
-    for name, ok, allowed in checks:
-        if not ok:
-            raise ValueError(f"{name} must be {allowed}, got {args[name]!r}")

@@ -101,15 +101,30 @@ class QuantileCriticEnsemble(BaseModel):
     def forward(self, obs: th.Tensor, actions: th.Tensor, n_members: int | None = None) -> th.Tensor:
         """Quantiles of the first ``n_members`` critics (all by default), shape (batch, n_members, n_quantiles)."""
         k = n_members or self.n_critics
+        last = self.layers[-1]
+        return last(self._hidden(obs, actions, k), k).transpose(0, 1)
+
+    def q_values(self, obs: th.Tensor, actions: th.Tensor, n_members: int | None = None) -> th.Tensor:
+        """Q_k(s, a) = mean_i Z_k,i(s, a) of the first ``n_members`` critics, shape (batch, n_members).
+
+        The mean of a linear layer's outputs is the layer with averaged weights: one output instead of N.
+        """
+        k = n_members or self.n_critics
+        last = self.layers[-1]
+        weight, bias = last.weight[:k].mean(dim=2, keepdim=True), last.bias[:k].mean(dim=2, keepdim=True)
+        return th.baddbmm(bias, self._hidden(obs, actions, k), weight)[..., 0].transpose(0, 1)
+
+    def _hidden(self, obs: th.Tensor, actions: th.Tensor, k: int) -> th.Tensor:
+        """Input of the last layer for the first k critics, shape (k, batch, hidden)."""
         with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
             features = self.extract_features(obs, self.features_extractor)
-        # h_1 = x W_x + a W_a + b_1 for every critic, shape (K, batch, hidden)
         w_a = self.action_weight if k == self.n_critics else self.action_weight[:k]
-        # (in place where autograd allows: baddbmm's backward needs its operands, not its result)
+        # h_1 = x W_x + a W_a + b_1 for every critic (in place where autograd allows: baddbmm's backward needs its
+        # operands, not its result)
         h = self.layers[0](features.expand(k, -1, -1), k).baddbmm_(actions.expand(k, -1, -1), w_a)
-        for layer in self.layers[1:]:
+        for layer in self.layers[1:-1]:
             h = layer(th.relu_(h) if self._relu else self.activation(h), k)
-        return h.transpose(0, 1)
+        return th.relu_(h) if self._relu else self.activation(h)
 
 
 class D4TD3Policy(TD3Policy):

@@ -1,0 +1,39 @@
+"""Argument checks of D4TD3's constructor: a ValueError that names the argument and its allowed values."""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+from sb3_d4td3.common.losses import TWIN_REDUCTIONS
+
+ACTOR_CRITICS = ("lower_mean", "first")
+
+
+def validate_arguments(args: dict[str, Any]) -> None:
+    """Raise a ValueError naming the first constructor argument that is out of range."""
+    for name in ("n_steps", "n_quantiles", "n_critics", "policy_delay", "buffer_size", "batch_size"):
+        value = args[name]
+        if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    for name in ("tau", "target_policy_noise", "target_noise_clip", "exploration_noise", "priority_epsilon"):
+        if not isinstance(args[name], numbers.Real) or args[name] != args[name]:
+            raise ValueError(f"{name} must be a number, got {args[name]!r}")
+    checks = [
+        ("tau", 0 < args["tau"] <= 1, "in (0, 1]"),
+        ("target_policy_noise", args["target_policy_noise"] >= 0, ">= 0"),
+        ("target_noise_clip", args["target_noise_clip"] >= 0, ">= 0"),
+        ("exploration_noise", args["exploration_noise"] >= 0, ">= 0"),
+        ("priority_epsilon", args["priority_epsilon"] > 0, "> 0"),
+        ("twin_reduction", args["twin_reduction"] in TWIN_REDUCTIONS, f"one of {TWIN_REDUCTIONS}"),
+        ("actor_critic", args["actor_critic"] in ACTOR_CRITICS, f"one of {ACTOR_CRITICS}"),
+        ("buffer_size", args["buffer_size"] >= args["batch_size"], f">= batch_size ({args['batch_size']})"),
+        ("n_quantiles", args["distributional"] or args["n_quantiles"] == 1, "1 when distributional=False"),
+    ]
+    if args["twin_reduction"] == "truncate":
+        drop, n_quantiles = args["top_quantiles_to_drop_per_net"], args["n_quantiles"]
+        ok = 0 <= drop < n_quantiles
+        checks.append(("top_quantiles_to_drop_per_net", ok, f"in [0, n_quantiles - 1] = [0, {n_quantiles - 1}]"))
+    for name, ok, allowed in checks:
+        if not ok:
+            raise ValueError(f"{name} must be {allowed}, got {args[name]!r}")
