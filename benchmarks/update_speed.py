@@ -1,0 +1,142 @@
+"""Time per gradient step: D4TD3 vs SB3's TD3 vs sb3-contrib's TQC, on a pre-filled buffer.
+
+Run from the repository root: ``python -m benchmarks.update_speed`` (about 2-4 minutes on 2 cores).
+
+Every model gets the same dummy environment (obs 339, actions 22: the L2M walker's sizes), ``net_arch``, batch 256
+and a buffer of random transitions. The like-for-like rows use SB3's uniform ``ReplayBuffer`` for all three, so that
+only the update itself is compared; the "D4TD3 (paper)" row adds the n-step (n=5) prioritized buffer, its sampling,
+priority updates and beta annealing. TD3 and D4TD3 update the actor every 2nd step (``policy_delay=2``); each timed
+call runs an even number of gradient steps. TQC updates its actor (and entropy coefficient) every step.
+Algorithms are timed in interleaved rounds; each figure is the median over rounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from sb3_contrib import TQC
+from stable_baselines3 import TD3
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import Logger
+
+from benchmarks.common import time_per_call, write_results
+from sb3_d4td3 import D4TD3
+
+OBS_DIM, ACT_DIM, BATCH = 339, 22, 256
+
+
+class DummyEnv(gym.Env):
+    """Random observations of the L2M walker's sizes; never terminates."""
+
+    observation_space = gym.spaces.Box(-10.0, 10.0, (OBS_DIM,), np.float32)
+    action_space = gym.spaces.Box(0.0, 1.0, (ACT_DIM,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def make_models(net_arch: list[int], device: str) -> dict:
+    def common() -> dict:  # fresh dicts: SB3 writes into policy_kwargs
+        return dict(policy_kwargs=dict(net_arch=net_arch), buffer_size=4096, learning_starts=0, device=device, seed=0)
+
+    return {
+        "TD3": TD3("MlpPolicy", DummyEnv(), replay_buffer_class=ReplayBuffer, **common()),
+        "TQC": TQC("MlpPolicy", DummyEnv(), replay_buffer_class=ReplayBuffer, **common()),
+        "D4TD3": D4TD3("MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, **common()),
+        "D4TD3 (paper)": D4TD3("MlpPolicy", DummyEnv(), **common()),  # n-step 5, prioritized replay
+    }
+
+
+def fill(model, n: int = 4096, seed: int = 0) -> None:
+    """Add ``n`` random transitions (1% terminal) to the model's buffer, without a logger's output."""
+    rng = np.random.default_rng(seed)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    buffer = model.replay_buffer
+    obs = rng.uniform(-1, 1, (n + 1, 1, OBS_DIM)).astype(np.float32)
+    actions = rng.uniform(-1, 1, (n, 1, ACT_DIM)).astype(np.float32)
+    rewards, dones = rng.standard_normal((n, 1)), rng.random((n, 1)) < 0.01
+    for i in range(n):
+        buffer.add(obs[i], obs[i + 1], actions[i], rewards[i], dones[i], [{}])
+
+
+def cpu_time_per_call(fn, repeats: int, warmup: int = 3) -> float:
+    """As ``benchmarks.common.time_per_call``, in process CPU seconds (all threads): robust to other load."""
+    for _ in range(warmup):
+        fn()
+    runs = []
+    for _ in range(5):
+        start = time.process_time()
+        for _ in range(repeats):
+            fn()
+        runs.append((time.process_time() - start) / repeats)
+    return sorted(runs)[len(runs) // 2]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--archs", default="512,512,256;256,256", help="net_arch list, ';'-separated")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts")
+    parser.add_argument("--steps", type=int, default=4, help="gradient steps per timed call (even)")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--clock", choices=("wall", "cpu"), default="wall", help="wall time, or process CPU time (for a busy machine)"
+    )
+    args = parser.parse_args()
+    assert args.steps % 2 == 0, "--steps must be even (policy_delay=2)"
+    archs = [[int(n) for n in arch.split(",")] for arch in args.archs.split(";")]
+    threads = [int(n) for n in args.threads.split(",")] if args.device == "cpu" else [th.get_num_threads()]
+    results, rows = [], []
+    for net_arch in archs:
+        th.set_num_threads(1)
+        models = make_models(net_arch, args.device)
+        for model in models.values():
+            fill(model)
+        for n_threads in threads:
+            th.set_num_threads(n_threads)
+            times = {name: [] for name in models}
+            for _ in range(args.rounds):
+                for name, model in models.items():
+
+                    def step(model=model):
+                        model.train(gradient_steps=args.steps, batch_size=BATCH)
+
+                    timer = time_per_call if args.clock == "wall" else cpu_time_per_call
+                    times[name].append(timer(step, repeats=1, warmup=1) / args.steps)
+            ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
+            entry = {
+                "net_arch": net_arch,
+                "threads": n_threads,
+                "ms_per_gradient_step": ms,
+                "ratio_d4td3_td3": ms["D4TD3"] / ms["TD3"],
+                "ratio_d4td3_tqc": ms["D4TD3"] / ms["TQC"],
+                "ratio_d4td3_paper_td3": ms["D4TD3 (paper)"] / ms["TD3"],
+            }
+            results.append(entry)
+            arch = "[" + ", ".join(map(str, net_arch)) + "]"
+            rows.append(
+                f"| {arch} | {n_threads} | {ms['TD3']:.1f} | {ms['TQC']:.1f} | {ms['D4TD3']:.1f} | {ms['D4TD3 (paper)']:.1f} "
+                f"| {entry['ratio_d4td3_td3']:.2f} | {entry['ratio_d4td3_tqc']:.2f} | {entry['ratio_d4td3_paper_td3']:.2f} |"
+            )
+            print(rows[-1], flush=True)
+    header = (
+        f"# Time per gradient step (ms, {args.clock} clock), batch {BATCH}, obs {OBS_DIM}, act {ACT_DIM}, device {args.device}\n\n"
+        "Same uniform ReplayBuffer for TD3, TQC and D4TD3; D4TD3 (paper) adds the 5-step prioritized buffer.\n\n"
+        "| net_arch | threads | TD3 | TQC | D4TD3 | D4TD3 (paper) | D4TD3/TD3 | D4TD3/TQC | D4TD3 (paper)/TD3 |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
+    )
+    settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds, "device": args.device, "clock": args.clock}
+    write_results("update_speed", {"settings": settings, "results": results}, header + "\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
