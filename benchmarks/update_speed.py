@@ -46,7 +46,8 @@ class DummyEnv(gym.Env):
 
 def make_models(net_arch: list[int], device: str) -> dict:
     def common() -> dict:  # fresh dicts: SB3 writes into policy_kwargs
-        return dict(policy_kwargs=dict(net_arch=net_arch), buffer_size=4096, learning_starts=0, device=device, seed=0)
+        policy_kwargs = {"net_arch": net_arch}
+        return {"policy_kwargs": policy_kwargs, "buffer_size": 4096, "learning_starts": 0, "device": device, "seed": 0}
 
     return {
         "TD3": TD3("MlpPolicy", DummyEnv(), replay_buffer_class=ReplayBuffer, **common()),
@@ -129,12 +130,14 @@ def main() -> None:
             )
             print(rows[-1], flush=True)
     header = (
-        f"# Time per gradient step (ms, {args.clock} clock), batch {BATCH}, obs {OBS_DIM}, act {ACT_DIM}, device {args.device}\n\n"
+        f"# Time per gradient step (ms, {args.clock} clock), batch {BATCH}, obs {OBS_DIM}, act {ACT_DIM}, "
+        f"device {args.device}\n\n"
         "Same uniform ReplayBuffer for TD3, TQC and D4TD3; D4TD3 (paper) adds the 5-step prioritized buffer.\n\n"
         "| net_arch | threads | TD3 | TQC | D4TD3 | D4TD3 (paper) | D4TD3/TD3 | D4TD3/TQC | D4TD3 (paper)/TD3 |\n"
         "|---|---|---|---|---|---|---|---|---|\n"
     )
-    settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds, "device": args.device, "clock": args.clock}
+    settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds}
+    settings.update(device=args.device, clock=args.clock)
     write_results("update_speed", {"settings": settings, "results": results}, header + "\n".join(rows))
 
 
