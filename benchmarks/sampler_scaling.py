@@ -133,12 +133,11 @@ def plot(results: list[dict], path: Path) -> None:
     for key, ax, title in [("env_steps_per_s", axes[0], "env steps / s"), ("updates_per_s", axes[1], "updates / s")]:
         for mode, label in [("subproc", "SubprocVecEnv"), ("ray", "RayVecEnv"), ("async", "async samplers (Ray)")]:
             rows = [r for r in results if r["mode"] == mode and not r["cluster"]]
-            ax.plot([r["n"] for r in rows], [r[key] for r in rows], "o-", label=label)
+            (line,) = ax.plot([r["n"] for r in rows], [r[key] for r in rows], "o-", label=label)
             cluster = [r for r in results if r["mode"] == mode and r["cluster"]]
             if cluster:
-                ax.plot(
-                    [r["n"] for r in cluster], [r[key] for r in cluster], "s", mfc="none", ms=10, label=f"{label}, 2 nodes"
-                )
+                xs, ys = [r["n"] for r in cluster], [r[key] for r in cluster]
+                ax.plot(xs, ys, "s", color=line.get_color(), mfc="none", ms=10, label=f"{label}, 2 Ray nodes")
         ax.set_xscale("log", base=2)
         ax.set_xlabel("samplers (envs)")
         ax.set_title(title)
@@ -154,6 +153,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=6.0, help="measured seconds per run")
     parser.add_argument("--sizes", default="1,2,4,22", help="numbers of samplers")
     parser.add_argument("--no-cluster", action="store_true", help="skip the two-node Ray cluster runs")
+    parser.add_argument("--replot", action="store_true", help="only redraw the PNG from the JSON results")
     parser.add_argument("--one", nargs=3, metavar=("MODE", "N", "ADDRESS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:  # one cluster run, in its own process (its own Ray connection)
@@ -163,6 +163,10 @@ def main() -> None:
     import ray
 
     from benchmarks.common import RESULTS, write_results
+
+    if args.replot:
+        plot(json.loads((RESULTS / "sampler_scaling.json").read_text())["runs"], RESULTS / "sampler_scaling.png")
+        return
 
     sizes = [int(n) for n in args.sizes.split(",")]
     ray.init(address="local", include_dashboard=False, log_to_driver=False)

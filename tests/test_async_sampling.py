@@ -164,6 +164,19 @@ def test_restarts_run_out_names_the_sampler(backend):
     assert error.value.sampler in (0, 1)
 
 
+def test_callback_stops_training_and_the_last_row_is_cut():
+    class Stop(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.num_timesteps < 100
+
+    model = counting_model()
+    kwargs = {"n_samplers": 2, "backend": "local", "chunk_steps": 16, "replay_ratio": 0.01, "callback": Stop()}
+    learn_async(model, 10_000, env=CountingEnv, **kwargs)
+    buffer = model.replay_buffer
+    assert model.num_timesteps == buffer.size() == 100
+    assert buffer.timeouts[99, 0] or buffer.dones[99, 0]  # a later run's rows will not extend its n-step windows
+
+
 def test_d4td3_learns_pendulum_asynchronously():
     from sb3_d4td3 import D4TD3
 

@@ -129,9 +129,6 @@ class AsyncTrainer:
         for t in range(n_rows):
             infos = chunk.infos[t]
             buffer.add(chunk.obs[t], chunk.next_obs[t], chunk.actions[t], chunk.rewards[t], chunk.dones[t], infos)
-            if t == n_rows - 1:  # n-step windows must not run into another sampler's rows
-                row = (buffer.pos - 1) % buffer.buffer_size
-                buffer.timeouts[row] = np.logical_or(buffer.timeouts[row], np.logical_not(chunk.dones[t]))
             model.num_timesteps += self.n_envs
             stats.inserted += self.n_envs
             model._update_current_progress_remaining(model.num_timesteps, model._total_timesteps)
@@ -140,8 +137,11 @@ class AsyncTrainer:
                 {"infos": infos, "dones": chunk.dones[t], "rewards": chunk.rewards[t], "new_obs": new_obs,
                  "actions": chunk.actions[t], "sampler": chunk.sampler, "weight_version": chunk.version, "trainer": self}
             )  # fmt: skip
-            if not callback.on_step():
-                self._stop = True
+            self._stop = not callback.on_step()
+            if self._stop or t == n_rows - 1:  # n-step windows must not run into another sampler's rows
+                row = (buffer.pos - 1) % buffer.buffer_size
+                buffer.timeouts[row] = np.logical_or(buffer.timeouts[row], np.logical_not(chunk.dones[t]))
+            if self._stop:
                 break
             model._update_info_buffer(infos, chunk.dones[t])
             model._on_step()
