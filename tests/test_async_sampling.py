@@ -21,6 +21,7 @@ from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.logger import configure  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
+from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer  # noqa: E402
 from sb3_d4td3.distributed import SamplerError, learn_async  # noqa: E402
 
 GAMMA, N_STEPS, CHUNK = 0.9, 5, 8
@@ -87,18 +88,18 @@ class Recorder(BaseCallback):
         return True
 
 
-def counting_model(n_envs: int = 1, **kwargs) -> TD3:
+def counting_model(n_envs: int = 1, buffer_class: type = NStepReplayBuffer, **kwargs) -> TD3:
     env = DummyVecEnv([CountingEnv] * n_envs)
     buffer_kwargs = {"n_steps": N_STEPS, "gamma": GAMMA}
     defaults = {"learning_starts": 10_000, "policy_kwargs": {"net_arch": [4]}, "gamma": GAMMA, "batch_size": 8, "seed": 1}
     return TD3(
-        "MlpPolicy", env, replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=buffer_kwargs, **{**defaults, **kwargs}
+        "MlpPolicy", env, replay_buffer_class=buffer_class, replay_buffer_kwargs=buffer_kwargs, **{**defaults, **kwargs}
     )
 
 
-@pytest.mark.parametrize("backend", ["local", "ray"])
-def test_n_step_sums_stay_within_each_sampler_env(backend):
-    model = counting_model(n_envs=2)
+@pytest.mark.parametrize(("backend", "buffer_class"), [("local", NStepReplayBuffer), ("ray", NStepPrioritizedReplayBuffer)])
+def test_n_step_sums_stay_within_each_sampler_env(backend, buffer_class):
+    model = counting_model(n_envs=2, buffer_class=buffer_class)
     learn_async(model, 480, env=CountingEnv, n_samplers=3, backend=backend, chunk_steps=CHUNK, replay_ratio=0.01)
     buffer = model.replay_buffer
     assert buffer.size() * 2 == model.num_timesteps == 480
