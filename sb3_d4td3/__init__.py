@@ -16,6 +16,9 @@ _LAZY = {
     "D4TD3": "sb3_d4td3.d4td3",
     "D4PG": "sb3_d4td3.d4pg",
     "NStepPrioritizedReplayBuffer": "sb3_d4td3.common.buffers",
+    "SafeSubprocVecEnv": "sb3_d4td3.common.vec_env",
+    "RayVecEnv": "sb3_d4td3.common.ray_vec_env",
+    "learn_async": "sb3_d4td3.distributed",
 }
 
 __all__ = ["__version__", *_LAZY]
