@@ -21,10 +21,6 @@ LEG_SIGNS = (-1.0, -1.0, 1.0, -1.0)  # hip_abd = -adduction, hip = -flexion, kne
 ACTUATORS = tuple(f"{m}_{side}" for side in "rl" for m in MUSCLE_NAMES)
 #: Contact sensors (``data="force" reduce="netforce"``) of foot_r / foot_l on the floor: the foot's force on it.
 GRF_SENSORS = ("ground_force_r", "ground_force_l")
-GRF_SENSOR_XML = "".join(
-    f'<contact name="{n}" body1="foot_{s}" geom2="floor" data="force" reduce="netforce" num="1"/>'
-    for n, s in zip(GRF_SENSORS, "rl", strict=True)
-)
 
 
 def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:

@@ -35,7 +35,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_d4td3.envs.l2m import model as l2m_model
-from sb3_d4td3.envs.l2m.body import GRF_SENSOR_XML, GRF_SENSORS, BodyReader
+from sb3_d4td3.envs.l2m.body import BodyReader
 from sb3_d4td3.envs.l2m.observation import N_BODY, N_FIELD, dict_space, obs_to_dict
 from sb3_d4td3.envs.l2m.render import Rendering
 from sb3_d4td3.envs.l2m.reward import REWARD_TERMS, FootstepReward
@@ -61,16 +61,6 @@ _POSE_JOINTS = [("pelvis_tilt", -1.0)] + [
     for s in "rl"
     for j, sign in (("hip_adduction", -1.0), ("hip_flexion", -1.0), ("knee_angle", 1.0), ("ankle_angle", -1.0))
 ]
-
-
-def load_env_model() -> mujoco.MjModel:
-    """The model with the two foot contact-force sensors (added here if the packaged XML lacks them)."""
-    model = l2m_model.load_model()
-    if all(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n) >= 0 for n in GRF_SENSORS):
-        return model
-    xml = l2m_model.XML_PATH.read_text()
-    cut = xml.rindex("</mujoco>")
-    return mujoco.MjModel.from_xml_string(f"{xml[:cut]}<sensor>{GRF_SENSOR_XML}</sensor>\n{xml[cut:]}")
 
 
 def _check_pose(init_pose: Any, name: str) -> np.ndarray | None:
@@ -133,7 +123,7 @@ class L2MWalkAroundEnv(gym.Env):
         self.init_pose = _check_pose(init_pose, "init_pose")
         self.render_mode = render_mode
 
-        self.model = load_env_model()
+        self.model = l2m_model.load_model()
         self.data = mujoco.MjData(self.model)
         self._key = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_KEY, l2m_model.INIT_KEYFRAME)
         self.n_substeps = max(1, round(DT / self.model.opt.timestep))
