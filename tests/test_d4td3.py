@@ -1,5 +1,6 @@
 """D4TD3 and D4PG: batched critics, learning on Pendulum, save/load, argument checks, SB3 features, priorities."""
 
+import itertools
 import os
 
 import gymnasium as gym
@@ -38,49 +39,52 @@ SMALL = {
 }
 
 
-@pytest.mark.parametrize("n_critics", [1, 3])
-def test_batched_critics_equal_separate_linear_stacks(n_critics):
+@pytest.mark.parametrize(("n_critics", "net_arch"), [(1, [16, 8]), (3, [16, 8]), (2, [])])
+def test_batched_critics_equal_separate_linear_stacks(n_critics, net_arch):
     th.manual_seed(0)
     obs_space, act_space = spaces.Box(-1, 1, (5,)), spaces.Box(-1, 1, (3,))
-    ensemble = QuantileCriticEnsemble(
-        obs_space, act_space, [16, 8], FlattenExtractor(obs_space), 5, nn.ReLU, True, n_critics, 7
-    )
+    features = FlattenExtractor(obs_space)
+    ensemble = QuantileCriticEnsemble(obs_space, act_space, net_arch, features, 5, nn.ReLU, True, n_critics, 7)
+    sizes = [8, *net_arch, 7]
     separate = []
     for k in range(n_critics):  # nn.Linear stacks on cat([obs, action]) with the ensemble's weights
-        first, *rest = ensemble.layers
-        linears = [nn.Linear(8, 16), nn.Linear(16, 8), nn.Linear(8, 7)]
+        linears = [nn.Linear(i, o) for i, o in itertools.pairwise(sizes)]
         with th.no_grad():
-            linears[0].weight.copy_(th.cat([first.weight[k], ensemble.action_weight[k]]).T)
-            linears[0].bias.copy_(first.bias[k, 0])
-            for linear, layer in zip(linears[1:], rest, strict=True):
-                linear.weight.copy_(layer.weight[k].T)
+            linears[0].weight.copy_(th.cat([ensemble.layers[0].weight[k], ensemble.action_weight[k]]).T)
+            for linear, layer in zip(linears, ensemble.layers, strict=True):
+                if linear is not linears[0]:
+                    linear.weight.copy_(layer.weight[k].T)
                 linear.bias.copy_(layer.bias[k, 0])
-        separate.append(nn.Sequential(linears[0], nn.ReLU(), linears[1], nn.ReLU(), linears[2]))
+        modules = [m for linear in linears for m in (linear, nn.ReLU())][:-1]
+        separate.append(nn.Sequential(*modules))
+
+    def reference(obs, actions):
+        return th.stack([net(th.cat([obs, actions], dim=1)) for net in separate], dim=1)
+
     obs, actions = th.randn(10, 5), th.randn(10, 3, requires_grad=True)
-    out = ensemble(obs, actions)
-    expected = th.stack([net(th.cat([obs, actions], dim=1)) for net in separate], dim=1)
+    out, expected = ensemble(obs, actions), reference(obs, actions)
     assert out.shape == (10, n_critics, 7)
     th.testing.assert_close(out, expected)
     # gradients: weights, biases and the actions (the actor's gradient path)
     probe = th.randn_like(out)
     grads = th.autograd.grad((out * probe).sum(), [actions, *ensemble.parameters()])
-    ref_params = [p for net in separate for p in net.parameters()]
-    ref = th.autograd.grad((expected * probe).sum(), [actions, *ref_params])
+    ref = th.autograd.grad((expected * probe).sum(), [actions, *[p for net in separate for p in net.parameters()]])
     th.testing.assert_close(grads[0], ref[0])
     grad = dict(zip([n for n, _ in ensemble.named_parameters()], grads[1:], strict=True))
+    n_params = 2 * (len(sizes) - 1)
     for k in range(n_critics):
-        w0, b0, w1, _b1, _w2, b2 = ref[1 + 6 * k : 7 + 6 * k]
-        th.testing.assert_close(th.cat([grad["layers.0.weight"][k], grad["action_weight"][k]]), w0.T)
-        th.testing.assert_close(grad["layers.0.bias"][k, 0], b0)
-        th.testing.assert_close(grad["layers.1.weight"][k], w1.T)
-        th.testing.assert_close(grad["layers.2.bias"][k, 0], b2)
+        ref_k = ref[1 + n_params * k : 1 + n_params * (k + 1)]
+        th.testing.assert_close(th.cat([grad["layers.0.weight"][k], grad["action_weight"][k]]), ref_k[0].T)
+        for i in range(len(sizes) - 1):
+            if i > 0:
+                th.testing.assert_close(grad[f"layers.{i}.weight"][k], ref_k[2 * i].T)
+            th.testing.assert_close(grad[f"layers.{i}.bias"][k, 0], ref_k[2 * i + 1])
     # the first critic alone (TD3's actor_critic="first"), and Q = mean over quantiles from the averaged last layer
     th.testing.assert_close(ensemble(obs, actions, n_members=1)[:, 0], expected[:, 0])
     th.testing.assert_close(ensemble.q_values(obs, actions), expected.mean(dim=2))
     th.testing.assert_close(ensemble.q_values(obs, actions, n_members=1), expected[:, :1].mean(dim=2))
     (grad_q,) = th.autograd.grad(ensemble.q_values(obs, actions).min(dim=1).values.sum(), actions)
-    expected = th.stack([net(th.cat([obs, actions], dim=1)) for net in separate], dim=1)
-    (grad_ref,) = th.autograd.grad(expected.mean(dim=2).min(dim=1).values.sum(), actions)
+    (grad_ref,) = th.autograd.grad(reference(obs, actions).mean(dim=2).min(dim=1).values.sum(), actions)
     th.testing.assert_close(grad_q, grad_ref)
 
 

@@ -9,9 +9,10 @@ averaged over (i, j) and summed over critics, one value per sample (so importanc
 A broadcast evaluation touches batch * critics * N * M elements (5.2M for 256 x 2 x 101 x 101) several times
 per step. :func:`quantile_huber_loss` gets the same value and gradient from the *sorted* targets: for each theta_i
 the targets fall into four contiguous ranges (u < -kappa, -kappa <= u < 0, 0 <= u < kappa, u >= kappa), whose
-bounds come from one merge (:func:`_bracket_counts`), and every sum over a range is a difference of prefix sums of
-y and y^2. That is O(B (K N + M) log) work instead of O(B K N M); the gradient with respect to theta comes out of
-the same sums, so no (B, K, N, M) tensor is ever built. It computes in float32, centred on each target mean.
+bounds come from one merge, and every sum over a range is a difference of prefix sums of y and y^2
+(:mod:`sb3_d4td3.common.quantile_huber`). That is O(B (K N + M) log) work instead of O(B K N M); the gradient with
+respect to theta comes out of the same sums, so no (B, K, N, M) tensor is ever built. It computes in float32,
+centred on each target mean.
 """
 
 from __future__ import annotations

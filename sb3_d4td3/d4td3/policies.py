@@ -38,11 +38,9 @@ class BatchedLinear(nn.Module):
         self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: th.Tensor, n_members: int | None = None) -> th.Tensor:
-        """:param x: inputs, shape (K', batch, in); the first ``n_members`` (K' <= K) layers are applied."""
-        if n_members is None or n_members == self.n_members:  # no slice: its backward would allocate a full copy
-            return th.baddbmm(self.bias, x, self.weight)
-        return th.baddbmm(self.bias[:n_members], x, self.weight[:n_members])
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        """:param x: inputs, shape (K, batch, in); returns (K, batch, out)."""
+        return th.baddbmm(self.bias, x, self.weight)
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
@@ -100,31 +98,38 @@ class QuantileCriticEnsemble(BaseModel):
 
     def forward(self, obs: th.Tensor, actions: th.Tensor, n_members: int | None = None) -> th.Tensor:
         """Quantiles of the first ``n_members`` critics (all by default), shape (batch, n_members, n_quantiles)."""
-        k = n_members or self.n_critics
-        last = self.layers[-1]
-        return last(self._hidden(obs, actions, k), k).transpose(0, 1)
+        return self._run(obs, actions, n_members or self.n_critics, mean_only=False).transpose(0, 1)
 
     def q_values(self, obs: th.Tensor, actions: th.Tensor, n_members: int | None = None) -> th.Tensor:
         """Q_k(s, a) = mean_i Z_k,i(s, a) of the first ``n_members`` critics, shape (batch, n_members).
 
         The mean of a linear layer's outputs is the layer with averaged weights: one output instead of N.
         """
-        k = n_members or self.n_critics
-        last = self.layers[-1]
-        weight, bias = last.weight[:k].mean(dim=2, keepdim=True), last.bias[:k].mean(dim=2, keepdim=True)
-        return th.baddbmm(bias, self._hidden(obs, actions, k), weight)[..., 0].transpose(0, 1)
+        return self._run(obs, actions, n_members or self.n_critics, mean_only=True)[..., 0].transpose(0, 1)
 
-    def _hidden(self, obs: th.Tensor, actions: th.Tensor, k: int) -> th.Tensor:
-        """Input of the last layer for the first k critics, shape (k, batch, hidden)."""
+    def _run(self, obs: th.Tensor, actions: th.Tensor, k: int, mean_only: bool) -> th.Tensor:
+        """Outputs of the first k critics, shape (k, batch, n_quantiles), or (k, batch, 1) for their means."""
         with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
             features = self.extract_features(obs, self.features_extractor)
-        w_a = self.action_weight if k == self.n_critics else self.action_weight[:k]
+        last = len(self.layers) - 1
+
+        def params(index: int, weight: th.Tensor, bias: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+            if k < self.n_critics:  # slicing only when needed: a slice's backward allocates a full-size gradient
+                weight, bias = weight[:k], bias[:k]
+            if mean_only and index == last:
+                weight, bias = weight.mean(dim=2, keepdim=True), bias.mean(dim=2, keepdim=True)
+            return weight, bias
+
+        weight, bias = params(0, self.layers[0].weight, self.layers[0].bias)
+        action_weight, _ = params(0, self.action_weight, self.layers[0].bias)
         # h_1 = x W_x + a W_a + b_1 for every critic (in place where autograd allows: baddbmm's backward needs its
         # operands, not its result)
-        h = self.layers[0](features.expand(k, -1, -1), k).baddbmm_(actions.expand(k, -1, -1), w_a)
-        for layer in self.layers[1:-1]:
-            h = layer(th.relu_(h) if self._relu else self.activation(h), k)
-        return th.relu_(h) if self._relu else self.activation(h)
+        h = th.baddbmm(bias, features.expand(k, -1, -1), weight).baddbmm_(actions.expand(k, -1, -1), action_weight)
+        for index in range(1, last + 1):
+            h = th.relu_(h) if self._relu else self.activation(h)
+            weight, bias = params(index, self.layers[index].weight, self.layers[index].bias)
+            h = th.baddbmm(bias, h, weight)
+        return h
 
 
 class D4TD3Policy(TD3Policy):
