@@ -21,12 +21,12 @@ train: install
 	$(PY) -m sb3_d4td3.train
 
 test: install
-	$(VENV)/bin/ruff check sb3_d4td3 tests benchmarks
+	$(VENV)/bin/ruff check sb3_d4td3 tests benchmarks sb3_d4td3_hook.py setup.py
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest tests
 
 lint: install
-	$(VENV)/bin/ruff check sb3_d4td3 tests benchmarks
-	$(VENV)/bin/ruff format --check sb3_d4td3 tests benchmarks
+	$(VENV)/bin/ruff check sb3_d4td3 tests benchmarks sb3_d4td3_hook.py setup.py
+	$(VENV)/bin/ruff format --check sb3_d4td3 tests benchmarks sb3_d4td3_hook.py setup.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
