@@ -185,7 +185,7 @@ def test_d4td3_learns_pendulum_asynchronously():
         "MlpPolicy", "Pendulum-v1", learning_starts=1000, batch_size=128, n_quantiles=25,
         policy_kwargs={"net_arch": [64, 64]}, seed=1,
     )  # fmt: skip
-    learn_async(model, 6000, n_samplers=2, backend="ray", weight_sync_interval=200, log_interval=None)
+    model.learn_async(6000, n_samplers=2, backend="ray", weight_sync_interval=200, log_interval=None)
     assert model.num_timesteps == 6000 and model._n_updates == 5000
     mean_reward, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=10)
     assert mean_reward >= -400

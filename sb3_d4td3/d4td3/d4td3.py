@@ -282,6 +282,13 @@ class D4TD3(TD3):
     ) -> SelfD4TD3:
         return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
 
+    def learn_async(self: SelfD4TD3, total_timesteps: int, **kwargs: Any) -> SelfD4TD3:
+        """The paper's asynchronous samplers (own actor copies, weights synced every ``weight_sync_interval``
+        updates): see :func:`sb3_d4td3.distributed.learn_async` for the arguments."""
+        from sb3_d4td3.distributed import learn_async
+
+        return learn_async(self, total_timesteps, **kwargs)
+
     def save(
         self,
         path: str | pathlib.Path | io.BufferedIOBase,
