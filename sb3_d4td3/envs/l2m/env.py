@@ -27,6 +27,7 @@ same ``time_limit``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -48,6 +49,7 @@ TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: 2500}
 OBSERVATION_MODES = ("full", "compact")
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 _INFO_KEYS = {k: f"reward_{k}" for k in REWARD_TERMS}
+_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 _TO_GLOBAL = np.array([1.0, -1.0, 1.0])  # (tx, tz, ty) -> (x fwd, y left, z up)
 _FIELD_AT_PELVIS = [CENTRE, N_FIELD // 2 + CENTRE]  # v_tgt_field (fwd, left) at local (0, 0)
 INIT_POSE_FIELDS = (
@@ -204,34 +206,38 @@ class L2MWalkAroundEnv(gym.Env):
 
     def step(self, action: Any):
         """Hold the 22 excitations (clipped to [0, 1]) for 0.01 s."""
-        a = np.asarray(action, dtype=np.float64)
+        # float32/float64 arrays of the right shape are used as they are (the clip below casts exactly)
+        a = action if type(action) is np.ndarray and action.dtype in _FLOAT_DTYPES else np.asarray(action, np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.isfinite(a).all():
+        # one reduction: a finite sum of squares means finite values (an overflow falls back to the exact check)
+        if not math.isfinite(np.dot(a, a)) and not np.isfinite(a).all():
             raise ValueError(f"action must be finite values in [0, 1], got {action!r}")
-        ctrl = self.data.ctrl
+        data = self.data
+        ctrl = data.ctrl
         np.maximum(a, 0.0, out=ctrl)  # clip to [0, 1] (ufuncs: np.clip's wrapper costs microseconds)
         np.minimum(ctrl, 1.0, out=ctrl)
         self._simulate()
         self._elapsed += 1
         reader = self._reader
-        reader.read(self.data, self._obs_body)
-        fallen = self.data.qpos[self._q_height] < FALL_HEIGHT
+        reader.read(data, self._obs_body)
+        fallen = bool(data.qpos[self._q_height] < FALL_HEIGHT)
         at_limit = self._elapsed >= self.time_limit
         self._field_obs()  # v_tgt at the pelvis of the field being followed (before a target update)
         unstable = fallen and self._diverged()
         reached = self.field.update(reader.position, self.np_random) if not unstable else False
-        act = self.data.act
+        act = data.act
         reward, terms, new = self.rewarder.step(
             reader.foot_up, float(np.dot(act, act)), reader.velocity, self._v_tgt, reached, fallen, at_limit
         )
         if reached:
             self._field_obs()
-        self._rendering.step()
+        if self.render_mode is not None:
+            self._rendering.step()
         info = self._info(terms, new)
         if unstable:
             info["physics_unstable"] = True  # MuJoCo reset the state after a divergence; the episode ends
-        return self._observation(fresh_field=False), reward, bool(fallen), bool(at_limit), info
+        return self._observation(fresh_field=False), reward, fallen, at_limit, info
 
     def _diverged(self) -> bool:
         """Whether MuJoCo flagged a diverging simulation (and reset the state) since the last check."""

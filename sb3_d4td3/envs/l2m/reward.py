@@ -89,23 +89,35 @@ class FootstepReward:
         :param time_limit: this step is the episode's last by its time limit
         :return: ``(reward, terms, new_footstep)``, terms keyed by ``REWARD_TERMS``
         """
-        terms = dict.fromkeys(REWARD_TERMS, 0.0)
-        terms["alive"] = ALIVE
         dt = self.dt
         self.effort += activation_sq_sum * dt
         self.del_t += dt
-        self.del_v[0] += (float(v_pelvis[0]) - float(v_tgt[0])) * dt
-        self.del_v[1] += (float(v_pelvis[1]) - float(v_tgt[1])) * dt
+        del_v = self.del_v
+        vx, vy = v_pelvis
+        tx, ty = v_tgt
+        del_v[0] += (float(vx) - float(tx)) * dt
+        del_v[1] += (float(vy) - float(ty)) * dt
 
-        contact = [bool(foot_up_force[0] > CONTACT_THRESHOLD), bool(foot_up_force[1] > CONTACT_THRESHOLD)]
-        new = (contact[0] and not self.contact[0]) or (contact[1] and not self.contact[1])
-        self.contact = contact
+        right, left = foot_up_force[0] > CONTACT_THRESHOLD, foot_up_force[1] > CONTACT_THRESHOLD
+        was = self.contact
+        new = bool((right and not was[0]) or (left and not was[1]))
+        self.contact = [bool(right), bool(left)]
         step_del_t = self.del_t
         if new:
             self.n_footsteps += 1
             duration, velocity, effort = self._payment()
-            terms.update(footstep_duration=duration, footstep_velocity=velocity, footstep_effort=effort)
             self._clear()
+        else:
+            duration = velocity = effort = 0.0
+        # keys in REWARD_TERMS order (the reward sums them in this order)
+        terms = {
+            "alive": ALIVE,
+            "footstep_duration": duration,
+            "footstep_velocity": velocity,
+            "footstep_effort": effort,
+            "target_bonus": 0.0,
+            "time_limit_bonus": 0.0,
+        }
 
         if self.reward_round == 2 and target_reached and self.n_target_bonuses < MAX_TARGET_BONUSES:
             self.n_target_bonuses += 1

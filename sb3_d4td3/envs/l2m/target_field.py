@@ -40,17 +40,21 @@ _GRID_REACH = (GRID_N // 2) * GRID_SPACING * math.sqrt(2.0) / MAP_SPACING + 1.0 
 CENTRE = (GRID_N // 2) * GRID_N + GRID_N // 2
 
 
-def sink_velocity(points: np.ndarray, p_sink: np.ndarray, d_sink: float, phi0: float) -> np.ndarray:
+def sink_velocity(
+    points: np.ndarray, p_sink: np.ndarray, d_sink: float, phi0: float, out: np.ndarray | None = None
+) -> np.ndarray:
     """Velocity of a sink field at ``points`` (N, 2), from the magnitude profile above.
 
     :param points: query points, shape (N, 2), global frame
     :param p_sink: sink position (2,)
     :param d_sink: agent-to-sink distance when the sink was created (m)
     :param phi0: phase of the magnitude profile (rad)
+    :param out: optional (N, 2) float64 buffer for the result (not ``points``)
     :return: velocities (N, 2); zero at the sink itself
     """
-    delta = np.asarray(p_sink, dtype=np.float64) - np.asarray(points, dtype=np.float64)
-    d = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+    delta = np.subtract(np.asarray(p_sink, dtype=np.float64), np.asarray(points, dtype=np.float64), out=out)
+    d = np.einsum("ij,ij->i", delta, delta)
+    np.sqrt(d, out=d)
     mag = np.full_like(d, 1.8)  # d > d_sink + 1
     mid = (d > 1.0) & (d <= d_sink + 1.0)
     mag[mid] = 1.3 + 0.5 * np.sin(d[mid] * (2.0 * np.pi / d_sink) + phi0)  # sin only where needed (costly)
@@ -65,20 +69,21 @@ _axis = np.linspace(-MAP_HALF_WIDTH, MAP_HALF_WIDTH, MAP_N)
 _NODES = np.stack(np.meshgrid(_axis, _axis, indexing="ij"), axis=-1).reshape(-1, 2)
 
 
-def map_nodes(centre: np.ndarray) -> np.ndarray:
-    """Node positions (81 * 81, 2) of a map centred at ``centre``, x outer, y inner."""
-    return _NODES + np.asarray(centre, dtype=np.float64)
+def map_nodes(centre: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Node positions (81 * 81, 2) of a map centred at ``centre``, x outer, y inner (into ``out`` if given)."""
+    return np.add(_NODES, np.asarray(centre, dtype=np.float64), out=out)
 
 
-def cell_coefficients(values: np.ndarray) -> np.ndarray:
+def cell_coefficients(values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Per-cell bilinear coefficients (4, 2, 81 * 81): ``v = c0 + c1 tx + c2 ty + c3 tx ty`` per component.
 
     Column ``i * 81 + j`` holds the cell whose lower corner is node (i, j); the last row and column are unused.
 
     :param values: node values (81 * 81, 2), x outer
+    :param out: optional (4, 2, 81 * 81) float64 buffer from an earlier call (its unused entries stay zero)
     """
     v = values.T.reshape(2, MAP_N, MAP_N)
-    coef = np.zeros((4, 2, MAP_N, MAP_N))
+    coef = np.zeros((4, 2, MAP_N, MAP_N)) if out is None else out.reshape(4, 2, MAP_N, MAP_N)
     v00, v10, v01, v11 = v[:, :-1, :-1], v[:, 1:, :-1], v[:, :-1, 1:], v[:, 1:, 1:]
     coef[0, :, :-1, :-1] = v00
     np.subtract(v10, v00, out=coef[1, :, :-1, :-1])
@@ -97,6 +102,7 @@ class _Interpolator:
         self.t = np.empty((2, n))
         self.g = np.empty((4, 2, n))
         self.tmp = np.empty((2, n))
+        self._views = (self.i[0], self.i[1], self.t[0], self.t[1], *self.g)  # made once: views cost time
 
     def __call__(self, coef: np.ndarray, u: np.ndarray, out: np.ndarray, inside: bool = False) -> np.ndarray:
         """Values at fractional node indices ``u`` (2, n) (overwritten), clamped to the map, into ``out`` (2, n).
@@ -111,15 +117,16 @@ class _Interpolator:
         if not inside:
             np.minimum(i, MAP_N - 2, out=i)
         np.subtract(u, i, out=t)
-        np.multiply(i[0], MAP_N, out=self.k)
-        self.k += i[1]
-        coef.take(self.k, axis=2, out=g)
-        tx, ty = t[0], t[1]
-        np.multiply(g[3], tx, out=tmp)  # c0 + c1 tx + ty (c2 + c3 tx)
-        tmp += g[2]
+        i0, i1, tx, ty, g0, g1, g2, g3 = self._views
+        k = self.k
+        np.multiply(i0, MAP_N, out=k)
+        k += i1
+        coef.take(k, axis=2, out=g)
+        np.multiply(g3, tx, out=tmp)  # c0 + c1 tx + ty (c2 + c3 tx)
+        tmp += g2
         tmp *= ty
-        np.multiply(g[1], tx, out=out)
-        out += g[0]
+        np.multiply(g1, tx, out=out)
+        out += g0
         out += tmp
         return out
 
@@ -156,8 +163,10 @@ class TargetField:
         self.difficulty = difficulty
         self.dt = dt
         self.n_targets = N_TARGETS[difficulty]
+        # preallocated maps, rewritten in place at each new sink (fresh 100-400 kB arrays cost page faults)
         self.values = np.zeros((MAP_N * MAP_N, 2))
         self._coef = cell_coefficients(self.values)
+        self._nodes = np.empty((MAP_N * MAP_N, 2))
         self.lower = np.zeros(2)
         self.p_sink = np.full(2, np.nan)
         self.d_sink = self.phi0 = self.dwell = math.nan
@@ -165,6 +174,7 @@ class TargetField:
         self.t_target = 0.0
         self.targets_reached = 0
         self._u = np.empty((2, len(LOCAL_GRID)))
+        self._u_rows = (self._u[0], self._u[1])
         self._v = np.empty((2, len(LOCAL_GRID)))
         self._grid = LOCAL_GRID.T * (1.0 / MAP_SPACING)  # (2, 121), in map cells
         self._interp = _Interpolator(len(LOCAL_GRID))
@@ -183,7 +193,7 @@ class TargetField:
         self.targets_reached = 0
         if self.difficulty == 0:
             self.values[:] = CONSTANT_VELOCITY
-            self._coef = cell_coefficients(self.values)
+            cell_coefficients(self.values, out=self._coef)
             self.lower = pos - MAP_HALF_WIDTH
             return
         self.p_sink = pos.copy()
@@ -197,8 +207,8 @@ class TargetField:
         self.p_sink = self.p_sink + r * np.array([math.cos(self.path_angle), math.sin(self.path_angle)])
         self.d_sink = float(np.hypot(*(self.p_sink - pos)))
         self.lower = pos - MAP_HALF_WIDTH
-        self.values = sink_velocity(map_nodes(pos), self.p_sink, self.d_sink, self.phi0)
-        self._coef = cell_coefficients(self.values)
+        sink_velocity(map_nodes(pos, out=self._nodes), self.p_sink, self.d_sink, self.phi0, out=self.values)
+        cell_coefficients(self.values, out=self._coef)
         self.t_target = 0.0
 
     def velocity(self, points: np.ndarray) -> np.ndarray:
@@ -220,16 +230,22 @@ class TargetField:
         rot = self._rot
         rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1] = c, -s, s, c
         u = np.matmul(rot, self._grid, out=self._u)  # fractional node indices of R(yaw) local + p
-        offset = (position - self.lower) * (1.0 / MAP_SPACING)
-        u += offset[:, None]
+        # the offset in Python floats (the same IEEE operations as NumPy's, without 0-d array overhead)
+        lower = self.lower
+        ox = (float(position[0]) - float(lower[0])) * (1.0 / MAP_SPACING)
+        oy = (float(position[1]) - float(lower[1])) * (1.0 / MAP_SPACING)
+        u0, u1 = self._u_rows
+        u0 += ox
+        u1 += oy
         # the grid reaches 5 sqrt(2) m from the pelvis: no clamping while that stays inside the map
-        margin = (MAP_N - 1.0) / 2 - _GRID_REACH - abs(offset[0] - (MAP_N - 1.0) / 2)
-        inside = margin > 0 and (MAP_N - 1.0) / 2 - _GRID_REACH - abs(offset[1] - (MAP_N - 1.0) / 2) > 0
+        margin = (MAP_N - 1.0) / 2 - _GRID_REACH - abs(ox - (MAP_N - 1.0) / 2)
+        inside = margin > 0 and (MAP_N - 1.0) / 2 - _GRID_REACH - abs(oy - (MAP_N - 1.0) / 2) > 0
         v = self._interp(self._coef, u, self._v, inside)
         if out is None:
             out = np.empty(2 * len(LOCAL_GRID))
-        np.matmul(self._rot_t, v, out=out.reshape(2, -1))  # R(-yaw) v, component-major as the obs
-        return out.reshape(2, GRID_N, GRID_N), v[:, CENTRE].copy()
+        field = out.reshape(2, GRID_N, GRID_N)
+        np.matmul(self._rot_t, v, out=field.reshape(2, -1))  # R(-yaw) v, component-major as the obs
+        return field, v[:, CENTRE].copy()
 
     def update(self, position: np.ndarray, rng: np.random.Generator) -> bool:
         """Advance the dwell timer by ``dt`` with the agent at ``position``; place a new sink when reached.
