@@ -22,11 +22,14 @@ from torch import nn
 from sb3_d4td3 import D4PG, D4TD3, NStepPrioritizedReplayBuffer
 from sb3_d4td3.d4td3.policies import QuantileCriticEnsemble
 
-# Pendulum hyperparameters shared by the learning tests (reusable in hyperparams/*.yml)
+# Pendulum hyperparameters shared by the learning tests (reusable in hyperparams/*.yml): 8000 steps; all 10 seeds
+# tried reach about -135 with both algorithms (D4PG at 5000-7000 steps, or with n_steps=5, still failed some seeds).
+PENDULUM_STEPS = 8000
 PENDULUM = {
     "learning_starts": 1000,
     "batch_size": 128,
     "gamma": 0.98,
+    "n_steps": 3,
     "n_quantiles": 25,
     "policy_kwargs": {"net_arch": [64, 64]},
 }
@@ -98,7 +101,7 @@ def _evaluate(model, n_episodes=10):
 @pytest.mark.parametrize("algo", [D4TD3, D4PG])
 def test_learns_pendulum(algo):
     model = algo("MlpPolicy", "Pendulum-v1", seed=0, **PENDULUM)
-    model.learn(5000)
+    model.learn(PENDULUM_STEPS)
     assert _evaluate(model) >= -400
 
 
