@@ -12,13 +12,13 @@ import math
 import mujoco
 import numpy as np
 
-from sb3_d4td3.envs.l2m.observation import MUSCLE_NAMES
+from sb3_d4td3.envs.l2m.model import MUSCLES
 from sb3_d4td3.envs.l2m.reward import BODY_WEIGHT
 
 PELVIS_JOINTS = ("pelvis_tx", "pelvis_ty", "pelvis_tz", "pelvis_tilt", "pelvis_list", "pelvis_rotation")
 LEG_JOINTS = ("hip_adduction", "hip_flexion", "knee_angle", "ankle_angle")  # obs order: hip_abd, hip, knee, ankle
 LEG_SIGNS = (-1.0, -1.0, 1.0, -1.0)  # hip_abd = -adduction, hip = -flexion, knee = +angle, ankle = -angle
-ACTUATORS = tuple(f"{m}_{side}" for side in "rl" for m in MUSCLE_NAMES)
+ACTUATORS = MUSCLES
 #: Contact sensors (``data="force" reduce="netforce"``) of foot_r / foot_l on the floor: the foot's force on it.
 GRF_SENSORS = ("ground_force_r", "ground_force_l")
 

@@ -21,22 +21,13 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from sb3_d4td3.envs.l2m.model import MUSCLE_ABBREVIATIONS
+from sb3_d4td3.envs.l2m.model import MUSCLES as MODEL_MUSCLES
+
 #: Muscle abbreviations in action (and observation) order, per leg.
-MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
+MUSCLES = MUSCLE_ABBREVIATIONS
 #: The model's muscle (actuator) names for each abbreviation.
-MUSCLE_NAMES = (
-    "abd",
-    "add",
-    "iliopsoas",
-    "glut_max",
-    "hamstrings",
-    "rect_fem",
-    "vasti",
-    "bifemsh",
-    "gastroc",
-    "soleus",
-    "tib_ant",
-)
+MUSCLE_NAMES = tuple(name.removesuffix("_r") for name in MODEL_MUSCLES[: len(MUSCLES)])
 #: The 22 action names, right leg then left leg.
 ACTION_NAMES = tuple(f"{side}_{m}" for side in "rl" for m in MUSCLES)
 JOINTS = ("hip_abd", "hip", "knee", "ankle")
