@@ -1,18 +1,20 @@
 """Time per gradient step: D4TD3 vs SB3's TD3 vs sb3-contrib's TQC, on a pre-filled buffer.
 
-Run from the repository root: ``python -m benchmarks.update_speed`` (about 2-4 minutes on 2 cores).
+Run from the repository root: ``python -m benchmarks.update_speed`` (about 2-4 minutes on 2 quiet cores).
 
 Every model gets the same dummy environment (obs 339, actions 22: the L2M walker's sizes), ``net_arch``, batch 256
-and a buffer of random transitions. The like-for-like rows use SB3's uniform ``ReplayBuffer`` for all three, so that
-only the update itself is compared; the "D4TD3 (paper)" row adds the n-step (n=5) prioritized buffer, its sampling,
-priority updates and beta annealing. TD3 and D4TD3 update the actor every 2nd step (``policy_delay=2``); each timed
-call runs an even number of gradient steps. TQC updates its actor (and entropy coefficient) every step.
-Algorithms are timed in interleaved rounds; each figure is the median over rounds.
+and a buffer of random transitions. The like-for-like columns use SB3's uniform ``ReplayBuffer`` for all, so that
+only the update itself is compared; "D4TD3 (paper)" adds the n-step (n=5) prioritized buffer, its sampling,
+priority updates and beta annealing; "TD3-like" is D4TD3's code with the distributional critic off. TD3 and D4TD3
+update the actor every 2nd step (``policy_delay=2``) and each timed call runs an even number of gradient steps;
+TQC updates its actor (and entropy coefficient) every step. Algorithms are timed in interleaved rounds; each figure
+is the median over rounds.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -54,6 +56,16 @@ def make_models(net_arch: list[int], device: str) -> dict:
         "TQC": TQC("MlpPolicy", DummyEnv(), replay_buffer_class=ReplayBuffer, **common()),
         "D4TD3": D4TD3("MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, **common()),
         "D4TD3 (paper)": D4TD3("MlpPolicy", DummyEnv(), **common()),  # n-step 5, prioritized replay
+        # the same code path with the distributional critic off: TD3 on the batched critics
+        "TD3-like": D4TD3(
+            "MlpPolicy",
+            DummyEnv(),
+            n_steps=1,
+            prioritized_replay=False,
+            distributional=False,
+            actor_critic="first",
+            **common(),
+        ),
     }
 
 
@@ -96,6 +108,7 @@ def main() -> None:
     assert args.steps % 2 == 0, "--steps must be even (policy_delay=2)"
     archs = [[int(n) for n in arch.split(",")] for arch in args.archs.split(";")]
     threads = [int(n) for n in args.threads.split(",")] if args.device == "cpu" else [th.get_num_threads()]
+    load_before = os.getloadavg()[0]
     results, rows = [], []
     for net_arch in archs:
         th.set_num_threads(1)
@@ -121,23 +134,29 @@ def main() -> None:
                 "ratio_d4td3_td3": ms["D4TD3"] / ms["TD3"],
                 "ratio_d4td3_tqc": ms["D4TD3"] / ms["TQC"],
                 "ratio_d4td3_paper_td3": ms["D4TD3 (paper)"] / ms["TD3"],
+                "ratio_td3like_td3": ms["TD3-like"] / ms["TD3"],
             }
             results.append(entry)
             arch = "[" + ", ".join(map(str, net_arch)) + "]"
             rows.append(
                 f"| {arch} | {n_threads} | {ms['TD3']:.1f} | {ms['TQC']:.1f} | {ms['D4TD3']:.1f} | {ms['D4TD3 (paper)']:.1f} "
-                f"| {entry['ratio_d4td3_td3']:.2f} | {entry['ratio_d4td3_tqc']:.2f} | {entry['ratio_d4td3_paper_td3']:.2f} |"
+                f"| {ms['TD3-like']:.1f} | {entry['ratio_d4td3_td3']:.2f} | {entry['ratio_d4td3_tqc']:.2f} "
+                f"| {entry['ratio_d4td3_paper_td3']:.2f} | {entry['ratio_td3like_td3']:.2f} |"
             )
             print(rows[-1], flush=True)
+    load = (round(load_before, 2), round(os.getloadavg()[0], 2))
     header = (
         f"# Time per gradient step (ms, {args.clock} clock), batch {BATCH}, obs {OBS_DIM}, act {ACT_DIM}, "
         f"device {args.device}\n\n"
-        "Same uniform ReplayBuffer for TD3, TQC and D4TD3; D4TD3 (paper) adds the 5-step prioritized buffer.\n\n"
-        "| net_arch | threads | TD3 | TQC | D4TD3 | D4TD3 (paper) | D4TD3/TD3 | D4TD3/TQC | D4TD3 (paper)/TD3 |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
+        "Same uniform ReplayBuffer for TD3, TQC and D4TD3; D4TD3 (paper) adds the 5-step prioritized buffer. "
+        f"Load average (1 min) before / after: {load[0]} / {load[1]}.\n\n"
+        "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`.\n\n"
+        "| net_arch | threads | TD3 | TQC | D4TD3 | D4TD3 (paper) | TD3-like | D4TD3/TD3 | D4TD3/TQC | D4TD3 (paper)/TD3 "
+        "| TD3-like/TD3 |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds}
-    settings.update(device=args.device, clock=args.clock)
+    settings.update(device=args.device, clock=args.clock, load_average_1min_before_after=load)
     write_results("update_speed", {"settings": settings, "results": results}, header + "\n".join(rows))
 
 
