@@ -49,16 +49,21 @@ def machine_info() -> dict:
     }
 
 
-def time_per_call(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
-    """Median-of-five wall time per call of ``fn``, in seconds, after ``warmup`` calls."""
+def time_per_call(
+    fn: Callable[[], object], repeats: int, warmup: int = 3, clock: Callable[[], float] = time.perf_counter
+) -> float:
+    """Median-of-five time per call of ``fn``, in seconds, after ``warmup`` calls.
+
+    :param clock: ``time.perf_counter`` (wall time) or ``time.process_time`` (CPU time of all threads: robust to load)
+    """
     for _ in range(warmup):
         fn()
     runs = []
     for _ in range(5):
-        start = time.perf_counter()
+        start = clock()
         for _ in range(repeats):
             fn()
-        runs.append((time.perf_counter() - start) / repeats)
+        runs.append((clock() - start) / repeats)
     return sorted(runs)[len(runs) // 2]
 
 

@@ -83,15 +83,7 @@ def fill(model, n: int = 4096, seed: int = 0) -> None:
 
 def cpu_time_per_call(fn, repeats: int, warmup: int = 3) -> float:
     """As ``benchmarks.common.time_per_call``, in process CPU seconds (all threads): robust to other load."""
-    for _ in range(warmup):
-        fn()
-    runs = []
-    for _ in range(5):
-        start = time.process_time()
-        for _ in range(repeats):
-            fn()
-        runs.append((time.process_time() - start) / repeats)
-    return sorted(runs)[len(runs) // 2]
+    return time_per_call(fn, repeats, warmup, clock=time.process_time)
 
 
 def main() -> None:
