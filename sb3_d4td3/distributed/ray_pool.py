@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import time
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -10,6 +11,8 @@ from typing import Any
 from sb3_d4td3.common.ray_utils import actor_options, init_ray
 from sb3_d4td3.distributed.pools import Event, SamplerError, SamplerPool
 from sb3_d4td3.distributed.sampler import Sampler, SamplerSpec
+
+_DEAD_ANSWERS = 100  # ActorDiedError answers (50 ms apart) before a sampler with restarts left counts as dead
 
 
 class _RaySampler(Sampler):
@@ -72,6 +75,7 @@ class RaySamplerPool(SamplerPool):
                 raise SamplerError(i, f"could not start: {error}") from error
         self._calls: dict[Any, tuple[int, int, int]] = {}  # ref -> (sampler, generation, transitions)
         self._generation = [0] * n_samplers
+        self._dead_answers = [0] * n_samplers  # ActorDiedError answers in a row (a restart may still be on its way)
         self._probes: dict[Any, tuple[int, str]] = {}  # ready() calls to samplers that failed -> (sampler, why)
         self._acks: list[Any] = []
 
@@ -101,11 +105,19 @@ class RaySamplerPool(SamplerPool):
         try:
             pid = ray.get(ref)
         except ray.exceptions.ActorDiedError as error:
+            # a call that reaches the actor while it is being killed also gets ActorDiedError, though Ray restarts
+            # it: with restarts left (by our count), ask again for a while before calling the death final
+            if self.restarts[i] < self.max_restarts and self._dead_answers[i] < _DEAD_ANSWERS:
+                self._dead_answers[i] += 1
+                time.sleep(0.05)
+                self._probes[self.actors[i].ready.remote()] = (i, why)
+                return
             self.restarts[i] += 1
             raise SamplerError(i, f"died {self.restarts[i]} times (max_restarts={self.max_restarts}); last: {why}") from error
         except ray.exceptions.RayError:  # unavailable for now (restarting, network): ask again
             self._probes[self.actors[i].ready.remote()] = (i, why)
             return
+        self._dead_answers[i] = 0
         if pid != self._pids[i]:
             self._pids[i] = pid
             self._count_death(i, why)
