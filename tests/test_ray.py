@@ -2,6 +2,7 @@
 
 import os
 import sys
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -151,8 +152,11 @@ def test_dead_worker_names_the_worker():
     venv = RayVecEnv([ImageEnv] * 4, envs_per_worker=2)
     venv.reset()
     ray.kill(venv.workers[1])
+    # ray.kill is asynchronous: a step sent before the kill lands may still succeed, so step until one fails.
+    deadline = time.monotonic() + 60
     with pytest.raises(RayWorkerError, match=r"RayVecEnv worker 1 \(envs 2-3\) died"):
-        venv.step(np.zeros((4, 1), np.float32))
+        while time.monotonic() < deadline:
+            venv.step(np.zeros((4, 1), np.float32))
     venv.close()
 
 
