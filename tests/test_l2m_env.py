@@ -323,6 +323,37 @@ def test_divergence_ends_the_episode():
     assert term and info.get("physics_unstable")
 
 
+def _blowup_episode(env: L2MWalkAroundEnv, ankle_damping: float | None) -> list[tuple]:
+    """Replay the state recorded where a training run's ankle blew up (exact limit damping 1314 / s, b dt = 3.3)."""
+    rec = np.load(Path(__file__).parent / "data" / "l2m_ankle_limit_blowup.npz")
+    env.reset(seed=0)
+    if ankle_damping is not None:
+        for side in "rl":
+            env.model.jnt_solref[env.model.joint(f"ankle_angle_{side}").id, 1] = -ankle_damping
+    env.data.qpos[:], env.data.qvel[:], env.data.act[:], env.data.time = rec["qpos"], rec["qvel"], rec["act"], rec["time"]
+    mujoco.mj_forward(env.model, env.data)
+    steps = []
+    for ctrl in rec["ctrl"]:
+        _, reward, term, _, info = env.step(ctrl)
+        steps.append((float(np.abs(env.data.qvel).max()), reward, term, info.get("physics_unstable", False)))
+        if term:
+            break
+    return steps
+
+
+def test_ankle_limit_stays_stable():
+    steps = _blowup_episode(L2MWalkAroundEnv(), None)
+    assert len(steps) == 13 and max(s[0] for s in steps) < 20.0 and not any(s[3] for s in steps)
+
+
+def test_velocity_guard_ends_a_blowup():
+    # The uncapped damping reproduces the blow-up; the guard ends it on its first step past MAX_QVEL, paying 0.
+    steps = _blowup_episode(L2MWalkAroundEnv(), 1313.97)
+    *before, last = steps
+    assert last[2] and last[3] and last[1] == 0.0 and last[0] > 500.0
+    assert all(s[0] < 1000.0 and not s[3] for s in before)
+
+
 def test_rgb_array_rendering():
     env = L2MWalkAroundEnv(render_mode="rgb_array", width=160, height=120)
     env.reset(seed=0)

@@ -180,14 +180,14 @@ def _limit(params: dict, joint: str, first: dict | None) -> str:
     The stiffness part is exact in passive deadband springs (see muscles_mjcf.limit_springs). Here a soft-penalty
     limit constraint (impedance d <= dmax << 1, no stiffness) gives a one-sided damping d / dmax * D that ramps in
     over the 10 deg transition like the original's D * step(x / 10 deg): solref damping b = D (1 - dmax) w, w being
-    the joint's inverse inertia (dof_invweight0, from the first compilation).
+    the joint's inverse inertia (dof_invweight0, from the first compilation), capped at a stable rate (the ankle's).
     """
     lim = next((c for c in params["coordinate_limit_forces"] if c["coordinate"] == joint), None)
     if lim is None:
         return ""
     w = 1.0 if first is None else first["invweight"][joint]
     dmax = tuning.LIMIT_DMAX
-    b = lim["damping_Nms_per_deg"] * 180.0 / np.pi * (1.0 - dmax) * w
+    b = min(lim["damping_Nms_per_deg"] * 180.0 / np.pi * (1.0 - dmax) * w, tuning.LIMIT_MAX_DAMPING_RATE)
     lo, hi = np.deg2rad([lim["lower_limit_deg"], lim["upper_limit_deg"]])
     width = np.deg2rad(lim["transition_deg"])
     return (

@@ -16,8 +16,9 @@ Deliberate departures from the original:
 Simulation: each step runs ``round(0.01 / timestep)`` MuJoCo steps with ``mj_step``'s forward pass moved to
 the end, so ``env.unwrapped.data`` always holds the forward-computed state after the step and the observed
 forces, contacts and muscle values belong to it (as the original's). After editing ``data`` by hand, call
-``mujoco.mj_forward``. If MuJoCo flags a diverging simulation (and resets the state), the episode
-terminates with ``info["physics_unstable"] = True``. Observations are float32.
+``mujoco.mj_forward``. If MuJoCo flags a diverging simulation (and resets the state), or a joint moves faster
+than ``MAX_QVEL``, the episode terminates with ``info["physics_unstable"] = True`` and that step pays 0.
+Observations are float32.
 
 Time limit: ``time_limit`` (default 1000 steps at difficulties 0-2, 2500 at 3) truncates the episode and
 triggers the time-limit payment. ``gym.make(..., max_episode_steps=N)`` sets it to N (see
@@ -44,9 +45,12 @@ from sb3_d4td3.envs.l2m.target_field import CENTRE, TargetField
 
 DT = 0.01  # s per env step
 FALL_HEIGHT = 0.6  # m, pelvis height that ends the episode
+# |qvel| (norm, rad/s and m/s) above which a state is a numerical blow-up (random or bang-bang excitations: < 140)
+MAX_QVEL = 1000.0
 DIFFICULTIES = (0, 1, 2, 3)
 TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: 2500}
 OBSERVATION_MODES = ("full", "compact")
+_MAX_QVEL_SQ = MAX_QVEL**2
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 _INFO_KEYS = {k: f"reward_{k}" for k in REWARD_TERMS}
 _FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
@@ -222,9 +226,12 @@ class L2MWalkAroundEnv(gym.Env):
         reader = self._reader
         reader.read(data, self._obs_body)
         fallen = bool(data.qpos[self._q_height] < FALL_HEIGHT)
+        qvel = data.qvel
+        # a blow-up no warning reports, or MuJoCo's reset after a divergence (the pelvis then drops: fallen)
+        unstable = not np.dot(qvel, qvel) < _MAX_QVEL_SQ or (fallen and self._diverged())
+        fallen = fallen or unstable
         at_limit = self._elapsed >= self.time_limit
         self._field_obs()  # v_tgt at the pelvis of the field being followed (before a target update)
-        unstable = fallen and self._diverged()
         reached = self.field.update(reader.position, self.np_random) if not unstable else False
         act = data.act
         reward, terms, new = self.rewarder.step(
@@ -234,9 +241,11 @@ class L2MWalkAroundEnv(gym.Env):
             self._field_obs()
         if self.render_mode is not None:
             self._rendering.step()
+        if unstable:  # not physics: the episode ends and the step pays nothing
+            reward, terms = 0.0, dict.fromkeys(REWARD_TERMS, 0.0)
         info = self._info(terms, new)
         if unstable:
-            info["physics_unstable"] = True  # MuJoCo reset the state after a divergence; the episode ends
+            info["physics_unstable"] = True
         return self._observation(fresh_field=False), reward, fallen, at_limit, info
 
     def _diverged(self) -> bool:

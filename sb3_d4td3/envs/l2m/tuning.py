@@ -36,6 +36,10 @@ LIMIT_OFFSETS_DEG = (2.22, 4.43, 8.78)
 LIMIT_DMAX = 0.01
 LIMIT_K_EPS = 1e-9  # direct solref needs a non-positive stiffness entry; effectively zero
 LIMIT_IMP_POWER = 3.0
+# The limit's damping acts on the current velocity (explicitly): rate b with b * TIMESTEP > 2 diverges, as the ankle's
+# exact b = 1314 / s did (b * TIMESTEP = 3.3, w = 92.7). Capped at 1 / TIMESTEP, the largest rate without overshoot:
+# a full-impedance limit then stops the joint in one step, as the stiffer original would within a step.
+LIMIT_MAX_DAMPING_RATE = 1.0 / TIMESTEP
 
 
 def limit_spring_fractions(offsets_deg=LIMIT_OFFSETS_DEG, transition_deg: float = 10.0) -> np.ndarray:

@@ -84,7 +84,7 @@
       <site name="tib_ant_r-P2" pos="0.0329 0.0177 -0.3951" class="path"/>
       <body name="foot_r" pos="0 0 -0.43">
       <inertial pos="0.0636386812 -0.00514419763 -0.0147819929" mass="1.5666" fullinertia="0.00270073821 0.0081547516 0.00795921495 -0.000308781061 0.000644790935 7.06913472e-05"/>
-      <joint name="ankle_angle_r" axis="0 -1 0" limited="true" range="-0.698131701 0.34906585" solreflimit="-1e-09 -1313.97006" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
+      <joint name="ankle_angle_r" axis="0 -1 0" limited="true" range="-0.698131701 0.34906585" solreflimit="-1e-09 -400" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" type="box" pos="0.06 -0.0045 -0.03" size="0.1 0.04 0.02"/>
       <geom name="heel_r" class="heel" pos="-0.01877 -0.00792 -0.02195" size="0.05"/>
       <geom name="toe1_r" class="toe" pos="0.15003 0.017 -0.04895" size="0.025"/>
@@ -130,7 +130,7 @@
       <site name="tib_ant_l-P2" pos="0.0329 -0.0177 -0.3951" class="path"/>
       <body name="foot_l" pos="0 0 -0.43">
       <inertial pos="0.0636386812 0.00514419763 -0.0147819929" mass="1.5666" fullinertia="0.00270073821 0.0081547516 0.00795921495 0.000308781061 0.000644790935 -7.06913472e-05"/>
-      <joint name="ankle_angle_l" axis="0 -1 0" limited="true" range="-0.698131701 0.34906585" solreflimit="-1e-09 -1313.97006" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
+      <joint name="ankle_angle_l" axis="0 -1 0" limited="true" range="-0.698131701 0.34906585" solreflimit="-1e-09 -400" solimplimit="0.0001 0.01 0.174532925 0.5 3"/>
       <geom class="bone" type="box" pos="0.06 0.0045 -0.03" size="0.1 0.04 0.02"/>
       <geom name="heel_l" class="heel" pos="-0.01877 0.00792 -0.02195" size="0.05"/>
       <geom name="toe1_l" class="toe" pos="0.15003 0.035 -0.04895" size="0.025"/>
