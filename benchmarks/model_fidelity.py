@@ -47,7 +47,8 @@ APPROXIMATIONS = """
    violations stay about a centimetre under bang-bang full activations.
 9. **Coordinate limit forces:** stiffness as three deadband tendon springs per coordinate (one of negative
    stiffness) fitting K step(x / 10 deg) x exactly beyond 10 deg (table below); damping as a soft-penalty joint limit
-   whose impedance ramps over the 10 deg transition: one-sided (only when moving into the limit) and about 13% low.
+   whose impedance ramps over the 10 deg transition: one-sided (only when moving into the limit) and about 13% low;
+   at the ankles (light feet) capped at the stable rate 1 / timestep, 30% of the original (the exact rate diverged).
 10. **Contact:** MuJoCo soft constraints used as penalties (impedance d <= 0.01): the solimp profile bends the
     static force into Hunt-Crossley's x^1.5 (table below), damping matches 1.5 c F at the reset pose,
     impratio 6 gives the original's viscous friction 0.8 F / (0.1 m/s) below the cone (elliptic, mu 0.8).
