@@ -75,9 +75,10 @@ def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
     raise ValueError(f"env_id: {env_id!r} has no entry in {path}")
 
 
-def build_model(algo: str, env_id: str, suite: Suite, seed: int, env: Any) -> tuple[Any, dict[str, str]]:
+def build_model(algo: str, entry: dict[str, Any], suite: Suite, seed: int, env: Any) -> tuple[Any, dict[str, str]]:
     """A fresh model from the yml entry and the suite's overrides (``net_arch``; ``buffer_size`` capped at the budget).
 
+    :param entry: the algorithm's yml entry for the env (:func:`load_hyperparams`; not modified)
     :return: the model, and its keyword arguments as text (for the results)
     """
     import torch as th
@@ -88,7 +89,7 @@ def build_model(algo: str, env_id: str, suite: Suite, seed: int, env: Any) -> tu
     register_all()
     from rl_zoo3.utils import ALGOS
 
-    hp = load_hyperparams(algo, env_id)
+    hp = dict(entry)
     for key in ("n_timesteps", "n_envs", "env_kwargs", "callback"):
         hp.pop(key, None)
     unsupported = {"normalize", "env_wrapper", "frame_stack", "vec_env_wrapper"} & set(hp)
@@ -110,14 +111,13 @@ def build_model(algo: str, env_id: str, suite: Suite, seed: int, env: Any) -> tu
     return model, {key: repr(value) for key, value in hp.items()}
 
 
-def make_env(algo: str, env_id: str, seed: int) -> Any:
-    """The training VecEnv: the yml's ``n_envs`` (DummyVecEnv: one core per run) and ``env_kwargs``."""
+def make_env(entry: dict[str, Any], env_id: str, seed: int) -> Any:
+    """The training VecEnv: the yml entry's ``n_envs`` (DummyVecEnv: one core per run) and ``env_kwargs``."""
     from stable_baselines3.common.env_util import make_vec_env
 
     import sb3_d4td3  # noqa: F401  (registers L2MWalkAround-v0)
 
-    hp = load_hyperparams(algo, env_id)
-    return make_vec_env(env_id, n_envs=int(hp.get("n_envs", 1)), seed=seed, env_kwargs=hp.get("env_kwargs"))
+    return make_vec_env(env_id, n_envs=int(entry.get("n_envs", 1)), seed=seed, env_kwargs=entry.get("env_kwargs"))
 
 
 def run_dir(suite_name: str, algo: str, env_id: str, seed: int) -> Path:

@@ -33,6 +33,11 @@ def _write_json(path: Path, data: dict) -> None:
     atomic_save(path, "json", lambda target: Path(target).write_text(text))
 
 
+def _next_multiple(steps: int, freq: int) -> int:
+    """The first multiple of ``freq`` after ``steps``."""
+    return (steps // freq + 1) * freq
+
+
 class RunCallback(BaseCallback):
     """Deterministic evaluations every ``suite.eval_freq`` steps and checkpoints every ``suite.checkpoint_freq``.
 
@@ -47,18 +52,18 @@ class RunCallback(BaseCallback):
         super().__init__()
         self.folder, self.suite, self.seed, self.state, self.eval_env = folder, suite, seed, state, eval_env
         done = state["timesteps"]
-        self.next_eval = (done // suite.eval_freq + 1) * suite.eval_freq if suite.eval_freq else None
-        self.next_checkpoint = (done // suite.checkpoint_freq + 1) * suite.checkpoint_freq
+        self.next_eval = _next_multiple(done, suite.eval_freq) if suite.eval_freq else None
+        self.next_checkpoint = _next_multiple(done, suite.checkpoint_freq)
         self._wall, self._cpu = time.time(), time.process_time()
 
     def _on_step(self) -> bool:
         steps = self.num_timesteps
         if self.next_eval is not None and steps >= self.next_eval:
             self.evaluate(steps)
-            self.next_eval = (steps // self.suite.eval_freq + 1) * self.suite.eval_freq
+            self.next_eval = _next_multiple(steps, self.suite.eval_freq)
         if steps >= self.next_checkpoint:
             self.save_checkpoint(steps)
-            self.next_checkpoint = (steps // self.suite.checkpoint_freq + 1) * self.suite.checkpoint_freq
+            self.next_checkpoint = _next_multiple(steps, self.suite.checkpoint_freq)
         return True
 
     def evaluate(self, steps: int) -> None:
@@ -136,14 +141,15 @@ def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path) -> dict:
     from rl_zoo3.utils import ALGOS
 
     suite = SUITES[name]
-    env = make_env(algo, env_id, seed)
+    entry = load_hyperparams(algo, env_id)
+    env = make_env(entry, env_id, seed)
     checkpoint = latest_checkpoint(folder)
     if checkpoint is None:
         for stale in ("test_episodes.csv", "evaluations.npz"):
             (folder / stale).unlink(missing_ok=True)
         state = {"timesteps": 0, "wall_s": 0.0, "cpu_s": 0.0, "resumes": 0}
         state["evals"] = {"timesteps": [], "results": [], "ep_lengths": []}
-        model, state["hyperparams"] = build_model(algo, env_id, suite, seed, env)
+        model, state["hyperparams"] = build_model(algo, entry, suite, seed, env)
     else:
         state = json.loads((checkpoint / "state.json").read_text())
         state["resumes"] += 1
@@ -155,7 +161,7 @@ def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path) -> dict:
     run = RunCallback(folder, suite, seed, state, eval_env)
     callbacks: list[BaseCallback] = []
     if suite.test_every_updates:
-        env_kwargs = load_hyperparams(algo, env_id).get("env_kwargs") or {}
+        env_kwargs = entry.get("env_kwargs") or {}
         test = TestEpisodeCallback(suite.test_every_updates, env_id=env_id, env_kwargs=env_kwargs, log_dir=str(folder))
         callbacks.append(test)
     model.learn(suite.n_timesteps - state["timesteps"], callback=CallbackList([*callbacks, run]), reset_num_timesteps=False)

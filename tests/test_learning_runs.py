@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from benchmarks import learning_job, learning_runs
-from benchmarks.learning_config import Suite, build_model, make_env
+from benchmarks.learning_config import Suite, build_model, load_hyperparams, make_env
 
 SUITE = Suite(
     envs=("Pendulum-v1",),
@@ -66,9 +66,11 @@ def test_a_stale_lock_is_taken_over_and_a_live_one_is_not(tmp_path):
 
 
 def test_models_follow_the_yml_and_the_suite():
-    env = make_env("d4td3", "Pendulum-v1", 0)
-    model, kwargs = build_model("d4td3", "Pendulum-v1", SUITE, 0, env)
+    entry = load_hyperparams("d4td3", "Pendulum-v1")
+    env = make_env(entry, "Pendulum-v1", 0)
+    model, kwargs = build_model("d4td3", entry, SUITE, 0, env)
+    assert entry == load_hyperparams("d4td3", "Pendulum-v1")  # the entry is not modified
     assert model.policy.net_arch == [32, 32] and model.n_steps == 3 and model.n_quantiles == 25  # overrides + yml
     assert model.buffer_size == SUITE.n_timesteps and "replay_buffer_kwargs" in kwargs
     with pytest.raises(ValueError, match="env_id"):
-        build_model("d4td3", "CartPole-v1", SUITE, 0, env)
+        load_hyperparams("d4td3", "CartPole-v1")
