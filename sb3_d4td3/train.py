@@ -1,4 +1,4 @@
-"""``make train``: a short default training of D4TD3 through the RL Zoo (about 10 minutes on 2 cores).
+"""``make train``: a short default training of D4TD3 through the RL Zoo (7 minutes on 2 cores).
 
 It runs ``rl_zoo3 train`` with the paper's ``L2MWalkAround-v0`` entry of ``hyperparams/d4td3.yml``, scaled to
 the time budget (2 envs instead of 22, [256, 256] nets, 16.5k updates), with a progress bar, then prints
@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# what the 10-minute budget allows on 2 cores: ~30 D4TD3 updates/s ([256, 256] nets, 101 quantiles): 16.5k updates
+# 16.5k updates ([256, 256] nets, 101 quantiles): 5.6 min at ~50 updates/s on 2 cores; `make train` took 6 min 51 s
 SHORT = {
     "L2MWalkAround-v0": (
         34_000,
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(prog="python -m sb3_d4td3.train", description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default=None, help="environment (default: L2MWalkAround-v0, or Pendulum-v1 without it)")
     parser.add_argument("--algo", default="d4td3", choices=["d4td3", "d4pg"], help="algorithm (default: d4td3)")
-    parser.add_argument("-n", "--n-timesteps", type=int, default=None, help="environment steps (default: ~10 minutes)")
+    parser.add_argument("-n", "--n-timesteps", type=int, default=None, help="environment steps (default: ~6 minutes)")
     parser.add_argument("-f", "--log-folder", default="logs", help="the zoo's log folder (default: logs)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--conf-file", default=None, help="zoo yml (default: hyperparams/<algo>.yml of the repository)")
