@@ -16,8 +16,8 @@ Deliberate departures from the original:
 Simulation: each step runs ``round(0.01 / timestep)`` MuJoCo steps with ``mj_step``'s forward pass moved to
 the end, so ``env.unwrapped.data`` always holds the forward-computed state after the step and the observed
 forces, contacts and muscle values belong to it (as the original's). After editing ``data`` by hand, call
-``mujoco.mj_forward``. If MuJoCo flags a diverging simulation (and resets the state), or a joint moves faster
-than ``MAX_QVEL``, the episode terminates with ``info["physics_unstable"] = True`` and that step pays 0.
+``mujoco.mj_forward``. If MuJoCo flags a diverging simulation (and resets the state), or the norm of ``qvel``
+exceeds ``MAX_QVEL``, the episode terminates with ``info["physics_unstable"] = True`` and that step pays 0.
 Observations are float32.
 
 Time limit: ``time_limit`` (default 1000 steps at difficulties 0-2, 2500 at 3) truncates the episode and
