@@ -115,10 +115,15 @@ def l2m_report(results: list[dict], pending: list[str]) -> dict:
         "`learning_l2m.png`.\n\n## Experiment 2\n\n"
         + format_table(per_algo, env_id, len(first["final_episodes"]["rewards"]), first["final_episodes"]["max_steps"], 0)
     )
-    table += "\nMedian and lowest episode reward (a mean is pulled down by a few very negative episodes):\n\n"
-    table += "| algorithm | median | lowest |\n|---|---:|---:|\n"
+    table += "\nPer run (seed): its mean over the 50 episodes; across seeds: mean ± std of those run means.\n\n"
+    table += "| algorithm | run means | across seeds | median episode | lowest episode | wall-clock min/run |\n"
+    table += "|---|---|---:|---:|---:|---:|\n"
     for algo, r in per_algo.items():
-        table += f"| {algo} | {np.median(r['rewards']):.2f} | {r['rewards'].min():.2f} |\n"
+        means = r["rewards"].mean(axis=1)
+        per_seed = ", ".join(f"{seed}: {m:.2f}" for seed, m in zip(r["runs"], means, strict=True))
+        wall = np.mean([run["wall_s"] for run in results if run["algo"] == algo]) / 60
+        table += f"| {algo} | {per_seed} | {means.mean():.2f} ± {means.std():.2f} | {np.median(r['rewards']):.2f} "
+        table += f"| {r['rewards'].min():.2f} | {wall:.0f} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
     if pending:
