@@ -73,8 +73,10 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set(title=env_id, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
         ax.grid(alpha=0.3)
-        ax.legend()
+        if ax.lines:
+            ax.legend()
     fig.tight_layout()
+    RESULTS.mkdir(parents=True, exist_ok=True)
     fig.savefig(RESULTS / "learning_mujoco.png", dpi=110)
     plt.close(fig)
     table = (
