@@ -9,11 +9,13 @@ listed, not used.
 from __future__ import annotations
 
 import json
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
 from benchmarks.common import RESULTS, write_results
-from benchmarks.learning_config import OUT, SEEDS, SUITES, run_dir
+from benchmarks.learning_config import SEEDS, SUITES, run_dir
 
 # the paper's claim (its title and abstract: the combination learns best); its Table 2 figures are not in
 # ../shared/reference, so only the ordering is compared
@@ -131,8 +133,12 @@ def l2m_report(results: list[dict], pending: list[str]) -> dict:
     if pending:
         table += "\nNot finished yet: " + "; ".join(pending) + ".\n"
     table += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
-    finished = [a for a in spec.algos if a in per_algo]
-    plot_learning_curves(OUT / "l2m", env_id, finished, RESULTS / "learning_l2m.png", "updates", "reward", 1)
+    with tempfile.TemporaryDirectory() as staged:  # the finished runs only (a run in progress would cut the band)
+        for r in results:
+            (Path(staged) / r["algo"]).mkdir(exist_ok=True)
+            run = run_dir("l2m", r["algo"], env_id, r["seed"])
+            (Path(staged) / r["algo"] / run.name).symlink_to(run.resolve(), target_is_directory=True)
+        plot_learning_curves(staged, env_id, list(per_algo), RESULTS / "learning_l2m.png", "updates", "reward", 1)
     summary = {a: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()} for a, r in per_algo.items()}
     write_results("learning_l2m", {"experiment2": summary, "pending": pending, "runs": results}, table)
     return summary

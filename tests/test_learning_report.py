@@ -5,13 +5,13 @@ import json
 import pytest
 
 from benchmarks import common, learning_config, learning_report
+from sb3_d4td3.experiments import plot
 
 
 @pytest.fixture
 def folders(tmp_path, monkeypatch):
     out, results = tmp_path / "learning", tmp_path / "results"
     monkeypatch.setattr(learning_config, "OUT", out)
-    monkeypatch.setattr(learning_report, "OUT", out)
     monkeypatch.setattr(learning_report, "RESULTS", results)
     monkeypatch.setattr(common, "RESULTS", results)
     return out, results
@@ -27,7 +27,7 @@ def _finish(suite: str, algo: str, env_id: str, seed: int, **fields) -> None:
         (folder / "test_episodes.csv").write_text("\n".join(rows) + "\n")
 
 
-def test_l2m_table_per_seed_and_across_seeds(folders):
+def test_l2m_table_per_seed_and_across_seeds(folders, monkeypatch):
     env = "L2MWalkAround-v0"
     common_fields = {"n_timesteps": 55_000, "n_updates": 20_000}
     for seed, rewards in ((0, [1.0, 2.0, 3.0]), (1, [3.0, 4.0, 5.0])):
@@ -35,7 +35,19 @@ def test_l2m_table_per_seed_and_across_seeds(folders):
         _finish("l2m", "td3", env, seed, final_episodes=episodes, **common_fields)
     episodes = {"rewards": [10.0, 10.0, 10.0], "steps": [200, 200, 200], "max_steps": 2500}
     _finish("l2m", "d4td3", env, 0, final_episodes=episodes, **common_fields)
+    in_progress = learning_config.run_dir("l2m", "d4td3", env, 1)
+    in_progress.mkdir(parents=True)
+    (in_progress / "test_episodes.csv").write_text("updates,reward,steps,timesteps\n0,1.0,80,22\n")
+    plotted = {}
+
+    def spy(folder, env_id, *args):
+        plotted.update({algo: len(runs) for algo, runs in plot.load_learning_curves(folder, env_id).items()})
+        return original(folder, env_id, *args)
+
+    original = plot.plot_learning_curves
+    monkeypatch.setattr(plot, "plot_learning_curves", spy)
     learning_report.main()
+    assert plotted == {"td3": 2, "d4td3": 1}  # finished runs only
     table = (folders[1] / "learning_l2m.md").read_text()
     assert "| td3 | seed 0: 2.00, seed 1: 4.00 | 3.00 ± 1.00 | 3.00 | 1.00 | 10 |" in table
     assert "| d4td3 | seed 0: 10.00 | 10.00 ± 0.00 | 10.00 | 10.00 | 10 |" in table
