@@ -45,7 +45,7 @@ from sb3_d4td3.envs.l2m.target_field import CENTRE, TargetField
 
 DT = 0.01  # s per env step
 FALL_HEIGHT = 0.6  # m, pelvis height that ends the episode
-# |qvel| (norm, rad/s and m/s) above which a state is a numerical blow-up (random or bang-bang excitations: < 140)
+# |qvel| (norm, rad/s and m/s) above which a state is a blow-up: 450 trained-agent episodes peaked at 184
 MAX_QVEL = 1000.0
 DIFFICULTIES = (0, 1, 2, 3)
 TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: 2500}
