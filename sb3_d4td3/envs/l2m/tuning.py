@@ -38,7 +38,7 @@ LIMIT_K_EPS = 1e-9  # direct solref needs a non-positive stiffness entry; effect
 LIMIT_IMP_POWER = 3.0
 # The limit's damping acts on the current velocity (explicitly): rate b with b * TIMESTEP > 2 diverges, as the ankle's
 # exact b = 1314 / s did (b * TIMESTEP = 3.3, w = 92.7). Capped at 1 / TIMESTEP, the largest rate without overshoot:
-# a full-impedance limit then stops the joint in one step, as the stiffer original would within a step.
+# a full-impedance limit then stops the joint within one step.
 LIMIT_MAX_DAMPING_RATE = 1.0 / TIMESTEP
 
 
