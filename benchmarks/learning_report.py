@@ -38,6 +38,12 @@ def load(suite: str) -> tuple[list[dict], list[str]]:
     return done, pending
 
 
+def _footer(pending: list[str]) -> str:
+    """The runs not finished yet, and how the runs shared the machine."""
+    text = "\nNot finished yet: " + "; ".join(pending) + ".\n" if pending else ""
+    return text + "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+
+
 def mujoco_report(results: list[dict], pending: list[str]) -> dict:
     """Final evaluation (mean of 10 episodes at the last step) per run; mean +- std over seeds; the curves."""
     import matplotlib
@@ -88,9 +94,7 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
         "| env | algorithm | seeds | final return | mean over evaluations | wall-clock min/run |\n"
         "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
-    if pending:
-        table += "\nNot finished yet: " + "; ".join(pending) + ".\n"
-    table += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    table += _footer(pending)
     write_results("learning_mujoco", {"summary": summary, "pending": pending, "runs": results}, table)
     return summary
 
@@ -110,6 +114,7 @@ def l2m_report(results: list[dict], pending: list[str]) -> dict:
                 "runs": [f"seed {r['seed']}" for r in runs],
                 "rewards": np.array([r["final_episodes"]["rewards"] for r in runs]),
                 "steps": np.array([r["final_episodes"]["steps"] for r in runs]),
+                "wall_min_per_run": float(np.mean([r["wall_s"] for r in runs]) / 60),
             }
     first = results[0]
     table = (
@@ -125,14 +130,11 @@ def l2m_report(results: list[dict], pending: list[str]) -> dict:
     for algo, r in per_algo.items():
         means = r["rewards"].mean(axis=1)
         per_seed = ", ".join(f"{seed}: {m:.2f}" for seed, m in zip(r["runs"], means, strict=True))
-        wall = np.mean([run["wall_s"] for run in results if run["algo"] == algo]) / 60
         table += f"| {algo} | {per_seed} | {means.mean():.2f} ± {means.std():.2f} | {np.median(r['rewards']):.2f} "
-        table += f"| {r['rewards'].min():.2f} | {wall:.0f} |\n"
+        table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
-    if pending:
-        table += "\nNot finished yet: " + "; ".join(pending) + ".\n"
-    table += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    table += _footer(pending)
     with tempfile.TemporaryDirectory() as staged:  # the finished runs only (a run in progress would cut the band)
         for r in results:
             (Path(staged) / r["algo"]).mkdir(exist_ok=True)
