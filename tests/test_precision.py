@@ -58,3 +58,23 @@ def test_samplers_build_their_policy_with_the_models_precision():
     copy.actor.load_state_dict(model.actor.state_dict())
     obs = th.rand(8, 3)
     th.testing.assert_close(copy._predict(obs), model.policy._predict(obs), rtol=0, atol=0)
+
+
+def test_bf16_critic_outputs_keep_float32_resolution_at_large_returns():
+    """Returns of a few hundred (Hopper's) must not be rounded to bfloat16's steps of 2: the output layer is float32.
+
+    Oracle: the same critic in float32, with its hidden activations rounded to bfloat16 as autocast rounds them.
+    """
+    model = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", **SMALL)
+    critic = model.critic
+    with th.no_grad():
+        critic.layers[-1].bias.fill_(300.0)  # Q ~ 300, where bfloat16 values are 2 apart
+    obs, actions = th.rand(64, 3), th.rand(64, 1) * 2 - 1
+    with th.no_grad(), model.policy.autocast():
+        bf16 = critic(obs, actions).float()
+    with th.no_grad():
+        fp32 = critic(obs, actions)
+    # bf16 rounding of inputs and hidden units moves the output by ~1e-2 of the hidden signal; the output rounding
+    # alone would move it by up to 1 (half a step of 2)
+    np.testing.assert_allclose(bf16.numpy(), fp32.numpy(), atol=0.1)
+    assert (bf16 - bf16.round(decimals=0)).abs().max() > 0.01  # not on bfloat16's grid of integers or even numbers

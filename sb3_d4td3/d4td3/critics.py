@@ -146,5 +146,10 @@ class QuantileCriticEnsemble(BaseModel):
         for index in range(1, last + 1):
             h = th.relu_(h) if self._relu else self.activation(h)
             weight, bias = params(index, layers[index].weight, layers[index].bias)
+            if index == last and th.is_autocast_enabled(h.device.type):
+                # the output layer in float32: a bfloat16 output keeps 8 significant bits, so a return of ~300 would
+                # be rounded to steps of 2, the size of a reward (about 2 % of the critic's matmul FLOPs)
+                with th.autocast(h.device.type, enabled=False):
+                    return th.baddbmm(bias, h.float(), weight)
             h = th.baddbmm(bias, h, weight)
         return h
