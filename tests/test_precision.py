@@ -78,3 +78,27 @@ def test_bf16_critic_outputs_keep_float32_resolution_at_large_returns():
     # alone would move it by up to 1 (half a step of 2)
     np.testing.assert_allclose(bf16.numpy(), fp32.numpy(), atol=0.1)
     assert (bf16 - bf16.round(decimals=0)).abs().max() > 0.01  # not on bfloat16's grid of integers or even numbers
+
+
+def test_bf16_saturated_actor_still_gets_the_float32_gradient():
+    """tanh beyond ~3 is exactly 1 in bfloat16, with gradient 0: the actor's output layer and tanh run in float32.
+
+    Oracle: the same actor's gradient in float32.
+    """
+    model = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", **SMALL)
+    actor = model.actor
+    with th.no_grad():
+        actor.mu[-2].bias.fill_(5.0)  # tanh(5) = 0.99991: saturated, as TD3's actor often is early on
+    obs = th.rand(64, 3)
+
+    def output_layer_grad(precision_context) -> th.Tensor:
+        actor.zero_grad()
+        with precision_context:
+            actions = actor(obs)
+        actions.float().sum().backward()
+        return actor.mu[-2].weight.grad.clone()
+
+    bf16 = output_layer_grad(model.policy.autocast())
+    fp32 = output_layer_grad(th.autocast("cpu", enabled=False))
+    assert fp32.abs().max() > 0
+    th.testing.assert_close(bf16, fp32, rtol=0.05, atol=1e-3 * fp32.abs().max().item())

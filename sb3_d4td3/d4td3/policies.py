@@ -14,7 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.td3.policies import TD3Policy
+from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
 from sb3_d4td3.common.nested_dict import flatten_dict_obs
@@ -22,7 +22,31 @@ from sb3_d4td3.common.precision import autocast, check_precision
 from sb3_d4td3.d4td3.checks import check_critic_sizes
 from sb3_d4td3.d4td3.critics import BatchedLinear, QuantileCriticEnsemble
 
-__all__ = ["BatchedLinear", "CnnPolicy", "D4TD3Policy", "MlpPolicy", "MultiInputPolicy", "QuantileCriticEnsemble"]
+__all__ = [
+    "BatchedLinear",
+    "CnnPolicy",
+    "D4TD3Actor",
+    "D4TD3Policy",
+    "MlpPolicy",
+    "MultiInputPolicy",
+    "QuantileCriticEnsemble",
+]
+
+
+class D4TD3Actor(Actor):
+    """TD3's actor (the same modules and state dict); under bfloat16 autocast its output layer and tanh run in
+    float32. In bfloat16, tanh of an input beyond ~3 rounds to exactly 1, where tanh's gradient 1 - y^2 is exactly 0:
+    an actor that saturated early (TD3's often does) would never move again (bf16 D4TD3 stalled at 37 on Hopper).
+    """
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        features = self.extract_features(obs, self.features_extractor)
+        device = features.device.type
+        if not (th.is_autocast_enabled(device) and len(self.mu) >= 2 and isinstance(self.mu[-1], nn.Tanh)):
+            return self.mu(features)
+        hidden = self.mu[:-2](features)
+        with th.autocast(device, enabled=False):
+            return self.mu[-1](self.mu[-2](hidden.float()))  # tanh(h W + b) in float32
 
 
 class D4TD3Policy(TD3Policy):
@@ -88,6 +112,10 @@ class D4TD3Policy(TD3Policy):
             n_critics=n_critics,
             share_features_extractor=share_features_extractor,
         )
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> D4TD3Actor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return D4TD3Actor(**actor_kwargs).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> QuantileCriticEnsemble:  # type: ignore[override]
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
