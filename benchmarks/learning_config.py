@@ -137,6 +137,16 @@ SUITES = {
         eval_episodes=10,
         variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
     ),
+    # issue 14: bf16 D4TD3 on the l2m suite's scaled L2M run (20k updates), against its fp32 D4TD3 seeds
+    "l2m_bf16": Suite(
+        envs=("L2MWalkAround-v0",),
+        algos=("d4td3-bf16",),
+        n_timesteps=55_000,
+        checkpoint_freq=11_000,
+        test_every_updates=500,
+        final_episodes=50,
+        variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
+    ),
 }
 SEEDS = (0, 1, 2)
 

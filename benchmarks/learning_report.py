@@ -287,6 +287,63 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
     return summary
 
 
+def l2m_bf16_report(results: list[dict], pending: list[str]) -> dict:
+    """bf16 D4TD3 on the scaled L2M run against the l2m suite's fp32 D4TD3 seeds (issue 14's parity): Experiment 2's
+    run means against the fp32 seeds' min-max, Experiment 1's curves side by side."""
+    from sb3_d4td3.experiments.plot import plot_learning_curves
+
+    spec = SUITES["l2m_bf16"]
+    env_id, label = spec.envs[0], spec.algos[0]
+    groups = {"d4td3-fp32": ("l2m", [r for r in load("l2m")[0] if r["algo"] == "d4td3"]), label: ("l2m_bf16", results)}
+    summary: dict = {}
+    rows = []
+    for name, (_, runs) in groups.items():
+        if not runs:
+            continue
+        rewards = np.array([np.mean(r["final_episodes"]["rewards"]) for r in runs])
+        steps = np.array([np.mean(r["final_episodes"]["steps"]) for r in runs])
+        wall = float(np.mean([r["wall_s"] for r in runs]) / 60)
+        summary[name] = {"seeds": [r["seed"] for r in runs], "reward_run_means": rewards.tolist()}
+        summary[name].update(steps_run_means=steps.tolist(), wall_min_per_run=wall)
+        per_seed = ", ".join(f"seed {r['seed']}: {m:.2f} / {n:.0f}" for r, m, n in zip(runs, rewards, steps, strict=True))
+        rows.append(
+            f"| {name} | {len(runs)} | {rewards.mean():.2f} ± {rewards.std():.2f} | {steps.mean():.1f} ± {steps.std():.1f} "
+            f"| {per_seed} | {wall:.0f} |"
+        )
+    parity = "The fp32 runs of the l2m suite or the bf16 runs are missing: no comparison yet.\n"
+    if "d4td3-fp32" in summary and label in summary:
+        fp, bf = summary["d4td3-fp32"], summary[label]
+        inside = {
+            key: [bool(min(fp[key]) <= v <= max(fp[key])) for v in bf[key]] for key in ("reward_run_means", "steps_run_means")
+        }
+        summary["inside"] = inside
+        parity = (
+            "bf16 run means inside the fp32 seeds' min-max: reward "
+            f"{sum(inside['reward_run_means'])} of {len(bf['seeds'])} (fp32 {min(fp['reward_run_means']):.2f} to "
+            f"{max(fp['reward_run_means']):.2f}), steps {sum(inside['steps_run_means'])} of {len(bf['seeds'])} "
+            f"(fp32 {min(fp['steps_run_means']):.1f} to {max(fp['steps_run_means']):.1f}).\n"
+        )
+    with tempfile.TemporaryDirectory() as staged:  # both suites' finished runs under one folder, one label each
+        for name, (suite, runs) in groups.items():
+            for r in runs:
+                (Path(staged) / name).mkdir(exist_ok=True)
+                run = run_dir(suite, r["algo"], env_id, r["seed"])
+                (Path(staged) / name / run.name).symlink_to(run.resolve(), target_is_directory=True)
+        labels = [name for name, (_, runs) in groups.items() if runs]
+        plot_learning_curves(staged, env_id, labels, RESULTS / "learning_l2m_bf16.png", "updates", "reward", 1)
+    table = (
+        f"# bf16 parity: D4TD3 on {env_id}, the l2m suite's scaled run ({results[0]['n_updates']} updates)\n\n"
+        '`precision="bf16"` against the l2m suite\'s fp32 D4TD3 (same yml, seeds and budget: 22 envs, nets [512, 512, '
+        "256], 10 updates per 22 steps). Experiment 2: 50 fixed-seed episodes of at most 2500 steps per run; Experiment "
+        "1's curves: `learning_l2m_bf16.png`.\n\n"
+        "| run | seeds | reward (mean ± std of run means) | steps | per seed: reward / steps | wall-clock min/run |\n"
+        "|---|---:|---:|---:|---|---:|\n" + "\n".join(rows) + "\n\n" + parity
+    )
+    table += _machine(results) + _footer(pending)
+    write_results("learning_l2m_bf16", {"summary": summary, "pending": pending, "runs": results}, table)
+    return summary
+
+
 REPORTS = {
     "mujoco": mujoco_report,
     "l2m": l2m_report,
@@ -294,6 +351,7 @@ REPORTS = {
     "l2m_long": lambda results, pending: l2m_report(results, pending, "l2m_long"),
     "ablation": ablation_report,
     "mujoco_bf16": bf16_report,
+    "l2m_bf16": l2m_bf16_report,
 }
 
 

@@ -124,3 +124,26 @@ def test_suites_without_finished_runs_are_skipped(folders, capsys):
     out = capsys.readouterr().out
     assert all(f"{suite}: no finished run yet" in out for suite in learning_config.SUITES)
     assert not folders[1].exists() or not list(folders[1].glob("learning_*"))
+
+
+def test_l2m_bf16_run_means_against_the_fp32_seeds_min_max(folders):
+    env, fields = "L2MWalkAround-v0", {"n_timesteps": 55_000, "n_updates": 20_000}
+    for seed, (rewards, steps) in enumerate((([8.0, 10.0], [90, 110]), ([6.0, 6.0], [80, 80]))):  # fp32: 9 / 100, 6 / 80
+        _finish("l2m", "d4td3", env, seed, final_episodes={"rewards": rewards, "steps": steps, "max_steps": 2500}, **fields)
+    for seed, (rewards, steps) in enumerate((([7.0, 7.0], [85, 95]), ([12.0, 12.0], [70, 70]))):  # bf16: 7 / 90, 12 / 70
+        _finish(
+            "l2m_bf16",
+            "d4td3-bf16",
+            env,
+            seed,
+            final_episodes={"rewards": rewards, "steps": steps, "max_steps": 2500},
+            **fields,
+        )
+    learning_report.main()
+    table = (folders[1] / "learning_l2m_bf16.md").read_text()
+    assert "| d4td3-fp32 | 2 | 7.50 ± 1.50 | 90.0 ± 10.0 | seed 0: 9.00 / 100, seed 1: 6.00 / 80 | 10 |" in table
+    assert "| d4td3-bf16 | 2 | 9.50 ± 2.50 | 80.0 ± 10.0 | seed 0: 7.00 / 90, seed 1: 12.00 / 70 | 10 |" in table
+    assert "reward 1 of 2 (fp32 6.00 to 9.00), steps 1 of 2 (fp32 80.0 to 100.0)" in table
+    summary = json.loads((folders[1] / "learning_l2m_bf16.json").read_text())["summary"]
+    assert summary["inside"] == {"reward_run_means": [True, False], "steps_run_means": [True, False]}
+    assert (folders[1] / "learning_l2m_bf16.png").is_file() and "seed 2 (not finished)" in table
