@@ -50,7 +50,8 @@ test-fast: install
 test-sb3: install
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) tests/sb3_compat/run_sb3_td3_tests.py
 
-# The env's tests on the oldest MuJoCo that setup.cfg allows (the locked, newest one is tested by `test`).
+# The env's tests on the oldest MuJoCo that setup.cfg allows (the locked, newest one is tested by `test`); the osim
+# kernel's among them: one build calls into either libmujoco.
 $(VENV)/mujoco-oldest/.installed: $(VENV)/.installed
 	rm -rf $(VENV)/mujoco-oldest
 	$(PIP) install --no-deps --target $(VENV)/mujoco-oldest mujoco==$(MUJOCO_OLDEST)
@@ -58,7 +59,7 @@ $(VENV)/mujoco-oldest/.installed: $(VENV)/.installed
 
 test-mujoco-oldest: $(VENV)/mujoco-oldest/.installed
 	PYTHONPATH=$(VENV)/mujoco-oldest SB3_D4TD3_EXPECT_MUJOCO=$(MUJOCO_OLDEST) $(PYTEST) -q \
-		tests/test_install.py tests/test_model.py tests/test_l2m_env.py tests/test_l2m_reward.py
+		tests/test_install.py tests/test_model.py tests/test_l2m_env.py tests/test_l2m_reward.py tests/test_l2m_osim_kernel.py
 
 # The newest releases that setup.cfg's ranges allow (torch stays the CPU build), in a separate environment,
 # on the smoke subset: drift shows up here before a user reports it.

@@ -6,11 +6,12 @@
 - the env (unwrapped, and through ``gym.make`` with its wrappers) with random actions, resets included;
 - the parts of an env step (target field, body readout);
 - ``SubprocVecEnv`` throughput with 1, 2, 4 and 22 workers (bounded by the machine's cores);
-- the ``dynamics="osim"`` env (the original's muscles, contact and limits computed in NumPy between MuJoCo steps):
-  steps per CPU-second and the time per step split into physics (``mj_step1``/``mj_step2``), muscles (fibre and
-  activation states, path lengths), contact (Hunt-Crossley, coordinate limits, path-correction torques) and
-  observation (body readout, target field). Against raw ``mj_step`` its ratio means nothing: its forces come from
-  outside MuJoCo.
+- the ``dynamics="osim"`` env (the original's muscles, contact and limits computed between MuJoCo steps, by the
+  compiled kernel where built, else in NumPy): steps per CPU-second with its default backend and with NumPy's, the
+  time per step split into MuJoCo (``mj_step`` from the same states), the forces (the rest of ``sim.step``) and the
+  rest of the env step, and the step's own profile: physics (``mj_step1``/``mj_step2``), muscles (fibre and
+  activation states, path lengths), contact (Hunt-Crossley, coordinate limits, path-correction torques). Against raw
+  ``mj_step`` its ratio means nothing: its forces come from outside MuJoCo.
 
 Writes ``benchmarks/results/env_speed.{json,md}``.
 """
@@ -30,8 +31,9 @@ import numpy as np
 import sb3_d4td3  # noqa: F401  (registers the env)
 from benchmarks.common import time_per_call, write_results
 from sb3_d4td3.envs.l2m.env import FALL_HEIGHT, L2MWalkAroundEnv
-from sb3_d4td3.envs.l2m.model import INIT_KEYFRAME
+from sb3_d4td3.envs.l2m.model import INIT_KEYFRAME, load_params
 from sb3_d4td3.envs.l2m.observation import N_BODY, N_FIELD
+from sb3_d4td3.envs.l2m.osim_sim import OsimSimulator
 
 ORIGINAL_STEPS_PER_S = 13.0  # osim-rl L2M2019Env on OpenSim, per CPU-second (reference README)
 TARGET_OVERHEAD = 1.3
@@ -99,13 +101,54 @@ def vec_steps_per_s(n_envs: int, seconds: float) -> float:
         venv.close()
 
 
-def osim_split(n_steps: int, repeats: int) -> dict:
-    """The ``"osim"`` env: steps per CPU-second (random actions, resets included) and microseconds per step by part."""
+def _osim_env(backend: str = "auto") -> L2MWalkAroundEnv:
     env = L2MWalkAroundEnv(dynamics="osim")
+    if backend != "auto":
+        env.sim = OsimSimulator(env.model, env.data, load_params(), env.n_substeps, backend=backend)
+    return env
+
+
+def osim_split(n_steps: int, repeats: int, numpy_steps: int) -> dict:
+    """The ``"osim"`` env: steps per CPU-second (random actions, resets included) with its default backend (the
+    compiled kernel where built) and with the NumPy one, and CPU microseconds per step by part.
+
+    Parts: ``sim_step`` (``env.sim.step``, timed around each call), ``mujoco`` (``mj_step`` x ``n_substeps`` from the
+    same states on a copy of the data, forces held: MuJoCo's share of ``sim_step``), ``forces`` (the rest of
+    ``sim_step``: muscles, contact, limits, path corrections, the binding), ``env_rest`` (observation, reward,
+    target field, resets); then the kernel's own profile (``profiled_*``: physics, muscles, contact, its clock calls
+    included) and the observation (body readout and target field).
+    """
+    env = _osim_env()
     actions = _actions(n_steps, seed=1)
     rates = [env_steps_per_s(env, actions)[:2] for _ in range(repeats)]
     wall, cpu = np.median(rates, axis=0).tolist()
-    sim = env.sim
+    numpy_cpu = env_steps_per_s(_osim_env("numpy"), actions[:numpy_steps])[1]
+    sim, m = env.sim, env.model
+    copy, clock = mujoco.MjData(m), time.process_time
+    parts = dict.fromkeys(("total", "sim_step", "mujoco"), 0.0)
+    step = sim.step
+
+    def timed_step(excitation: np.ndarray) -> None:
+        t0 = clock()
+        step(excitation)
+        parts["sim_step"] += clock() - t0
+
+    sim.step = timed_step  # an instance attribute, removed below
+    env.reset(seed=0)
+    for a in actions:
+        mujoco.mj_copyData(copy, m, env.data)
+        t0 = clock()
+        mujoco.mj_step(m, copy, env.n_substeps)
+        t1 = clock()
+        _, _, term, trunc, _ = env.step(a)
+        parts["mujoco"] += t1 - t0
+        parts["total"] += clock() - t1
+        if term or trunc:
+            env.reset()
+    del sim.step
+    split = {k: 1e6 * v / n_steps for k, v in parts.items()}
+    split["forces"] = split["sim_step"] - split["mujoco"]
+    split["env_rest"] = split.pop("total") - split["sim_step"]
     env.reset(seed=0)
     sim.profile = True
     sim.timers = dict.fromkeys(sim.timers, 0.0)
@@ -120,11 +163,13 @@ def osim_split(n_steps: int, repeats: int) -> dict:
     fibre, feet = sim.muscles.observation(), sim.contact.foot_force
     observation = time_per_call(lambda: r.read(env.data, body, fibre, feet), 2000)
     observation += time_per_call(lambda: env.field.local_field(r.position, r.yaw, out=field), 2000)
-    split = {k: 1e6 * v / steps for k, v in sim.timers.items()}
+    split |= {f"profiled_{k}": 1e6 * v / steps for k, v in sim.timers.items()}
     split["observation"] = 1e6 * observation
     return {
+        "backend": sim.backend,
         "steps_per_s": wall,
         "steps_per_cpu_s": cpu,
+        "numpy_steps_per_cpu_s": numpy_cpu,
         "timestep": env.model.opt.timestep,
         "n_substeps": env.n_substeps,
         "muscle_substeps": sim.muscle_substeps,
@@ -162,7 +207,7 @@ def main(argv: list[str] | None = None) -> None:
         "mj_step_x_substeps": 1e6 / raw_rate,
     }
     vec = {n: vec_steps_per_s(n, seconds) for n in workers}
-    osim = osim_split(200 if args.quick else 1_000, repeats=1 if args.quick else 3)
+    osim = osim_split(200 if args.quick else 1_000, repeats=1 if args.quick else 3, numpy_steps=100 if args.quick else 300)
 
     overhead, overhead_cpu = raw_rate / env_rate, raw_cpu / env_cpu
     load = (load_before, os.getloadavg()[0])
@@ -204,13 +249,17 @@ def main(argv: list[str] | None = None) -> None:
         f"{parts_us['body_readout']:.1f} us, physics {parts_us['mj_step_x_substeps']:.1f} us."
     )
     split = osim["us_per_step"]
+    measured = ("sim_step", "mujoco", "forces", "env_rest", "observation")
     rows.append(
         f'\n`dynamics="osim"` ({osim["n_substeps"]} x {osim["timestep"] * 1e3:g} ms physics steps, '
-        f"{osim['muscle_substeps']} fibre step(s) each): {osim['steps_per_s']:,.0f} steps/s wall, "
-        f"{osim['steps_per_cpu_s']:,.0f} steps/CPU-s ({osim['steps_per_cpu_s'] / ORIGINAL_STEPS_PER_S:,.1f}x the original; "
-        f"target >= 1,300). Time per step: "
-        + ", ".join(f"{k} {v:,.0f} us" for k, v in split.items())
-        + " (the profiled loop's clock calls included)."
+        f"{osim['muscle_substeps']} fibre step(s) each; backend {osim['backend']!r}): {osim['steps_per_s']:,.0f} steps/s "
+        f"wall, {osim['steps_per_cpu_s']:,.0f} steps/CPU-s ({osim['steps_per_cpu_s'] / ORIGINAL_STEPS_PER_S:,.1f}x the "
+        f"original; target >= 1,300; the NumPy backend: {osim['numpy_steps_per_cpu_s']:,.0f}). CPU time per step: "
+        + ", ".join(f"{k} {split[k]:,.0f} us" for k in measured)
+        + " (`sim_step` = `mujoco`, MuJoCo's `mj_step` from the same states, + `forces`; `env_rest`: the rest of "
+        "`env.step` and the resets). The step's own profile (its clock calls included): "
+        + ", ".join(f"{k.removeprefix('profiled_')} {v:,.0f} us" for k, v in split.items() if k.startswith("profiled_"))
+        + "."
     )
     table = "# L2MWalkAround-v0 speed (one core per process)\n\n" + "\n".join(rows)
     table += f"\n\nMedians of {repeats} interleaved runs of {n_steps} random-action steps ({episodes} episodes each)."

@@ -55,7 +55,7 @@ DIFFICULTIES = (0, 1, 2, 3)
 TIME_LIMIT = {0: 1000, 1: 1000, 2: 1000, 3: L2M_MAX_EPISODE_STEPS}
 OBSERVATION_MODES = ("full", "compact")
 #: ``"mujoco"``: MuJoCo's muscles, soft contacts and limits (fitted to the original); ``"osim"``: the original's
-#: Thelen 2003 muscles, Hunt-Crossley contact and coordinate limit forces, computed in NumPy (:mod:`.osim_sim`)
+#: Thelen 2003 muscles, Hunt-Crossley contact and coordinate limit forces, computed between MuJoCo steps (:mod:`.osim_sim`)
 DYNAMICS = l2m_model.DYNAMICS
 _MAX_QVEL_SQ = MAX_QVEL**2
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)

@@ -6,6 +6,10 @@ advance their activation and fibre length over the same step; ``mj_step1`` compu
 and path lengths, from which the next forces follow. After a step ``data`` is computed to the velocity stage and
 holds the forces of that state (MuJoCo's accelerations and constraint forces are those of the last physics step).
 
+The classes here and in :mod:`.osim_dynamics` / :mod:`.osim_contact` are the reference; :meth:`OsimSimulator.step`
+runs by default in a compiled C kernel (:mod:`.osim_kernel`, ``csrc/osim_kernel.c``: the same expressions in the
+same order, one call per env step, ~15x faster), and in NumPy where it is not built (``backend="numpy"`` forces it).
+
 Approximations kept (each measured; ``benchmarks/results/reflex_walk.md``, ``rollout_comparison.md``):
 
 - the forces are explicit between 0.25 ms physics steps (see ``model.OSIM_TIMESTEP``; 0.125 ms, at half the speed,
@@ -23,11 +27,13 @@ Approximations kept (each measured; ``benchmarks/results/reflex_walk.md``, ``rol
 from __future__ import annotations
 
 import time
+import warnings
 
 import mujoco
 import numpy as np
 
 from sb3_d4td3.envs.l2m import model as l2m_model
+from sb3_d4td3.envs.l2m import osim_kernel
 from sb3_d4td3.envs.l2m.osim_contact import CoordinateLimits, HuntCrossleyContact
 from sb3_d4td3.envs.l2m.osim_dynamics import ThelenMuscles
 
@@ -37,6 +43,9 @@ RESET_ACTIVATION = 0.05
 #: activation; 0.125 ms change nothing the benchmarks see)
 MUSCLE_SUBSTEPS = 1
 PATH_CORRECTIONS = l2m_model.OSIM_TABLES
+#: ``"c"``: the compiled kernel (:mod:`.osim_kernel`), ``"numpy"``: the classes here, ``"auto"``: the kernel if built
+BACKENDS = ("auto", "c", "numpy")
+_warned_no_kernel = False
 
 
 class PathCorrection:
@@ -116,6 +125,11 @@ class OsimSimulator:
     :param params: :func:`~sb3_d4td3.envs.l2m.model.load_params`
     :param n_substeps: physics steps per env step
     :param muscle_substeps: fibre-length integration steps per physics step
+    :param backend: one of :data:`BACKENDS`: ``"c"`` runs :meth:`step` in the compiled kernel (same equations and
+        order of updates as the NumPy classes, which stay the reference; an error if it is not built), ``"numpy"``
+        in those classes, ``"auto"`` (default) the kernel if built, else NumPy with a warning. The kernel reads the
+        state (``muscles.a``, ``muscles.lce``, ``data``) at each step but the parameters (of ``muscles``,
+        ``contact``, ``limits``, ``paths``) once, here: build a new simulator after changing them
     """
 
     def __init__(
@@ -125,7 +139,10 @@ class OsimSimulator:
         params: dict,
         n_substeps: int,
         muscle_substeps: int = MUSCLE_SUBSTEPS,
+        backend: str = "auto",
     ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.model, self.data, self.n_substeps = model, data, n_substeps
         self.muscle_substeps = muscle_substeps
         by_name = {m["name"]: m for m in params["muscles"]}
@@ -139,6 +156,23 @@ class OsimSimulator:
         #: seconds spent per part since the last :meth:`reset_timers` (when ``profile`` is set)
         self.profile = False
         self.timers = dict.fromkeys(("physics", "muscles", "contact"), 0.0)
+        self._kernel = self._load_kernel(backend)
+        #: ``"c"`` or ``"numpy"``: what :meth:`step` runs
+        self.backend = "numpy" if self._kernel is None else "c"
+        self._timer_sums = np.zeros(3)
+
+    def _load_kernel(self, backend: str) -> osim_kernel.OsimKernel | None:
+        global _warned_no_kernel
+        if backend == "numpy":
+            return None
+        if backend == "c" and not osim_kernel.available():
+            raise RuntimeError(f"backend='c': {osim_kernel.REASON}")
+        if not osim_kernel.available():
+            if not _warned_no_kernel:
+                warnings.warn(f"osim dynamics: stepping in NumPy, ~15x slower: {osim_kernel.REASON}", stacklevel=3)
+                _warned_no_kernel = True
+            return None
+        return osim_kernel.OsimKernel(self)
 
     def reset(self) -> None:
         """Equilibrate the fibres at the current pose (after ``mj_forward``) and set the forces of that state."""
@@ -161,6 +195,8 @@ class OsimSimulator:
 
     def step(self, excitation: np.ndarray) -> None:
         """Hold ``excitation`` (22, in [0, 1]) for ``n_substeps`` physics steps."""
+        if self._kernel is not None:
+            return self._step_kernel(self._kernel, excitation)
         if self.profile:
             return self._step_profiled(excitation)
         m, d = self.model, self.data
@@ -170,6 +206,24 @@ class OsimSimulator:
             self._advance_muscles(excitation, lmt, vmt)
             mujoco.mj_step1(m, d)
             self._forces()
+
+    def _step_kernel(self, kernel: osim_kernel.OsimKernel, excitation: np.ndarray) -> None:
+        """:meth:`step` in C: the state goes in and comes back as new arrays (as the NumPy path's are new)."""
+        mus, nu = self.muscles, self.model.nu
+        state = np.empty(6 * nu + 2 * len(self.paths.rows))
+        rows = state[: 6 * nu].reshape(6, nu)
+        rows[0], rows[1], rows[2], rows[3], rows[4], rows[5] = mus.a, mus.lce, mus.fse, mus.cos_phi, self._lmt, self._vmt
+        state[6 * nu :] = self.paths.moments.ravel()
+        timers = self._timer_sums if self.profile else None
+        if timers is not None:
+            timers[:] = 0.0
+        kernel.step(state, excitation, self.n_substeps, self.muscle_substeps, self.h, timers)
+        mus.a, mus.lce, mus.fse, mus.cos_phi, self._lmt, self._vmt = rows
+        mus._lmt = self._lmt
+        self.paths.moments = state[6 * nu :].reshape(2, -1)
+        if timers is not None:
+            for key, t in zip(("physics", "muscles", "contact"), timers.tolist(), strict=True):
+                self.timers[key] += t
 
     def _advance_muscles(self, excitation: np.ndarray, lmt: np.ndarray, vmt: np.ndarray) -> None:
         n = self.muscle_substeps
