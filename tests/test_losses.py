@@ -1,10 +1,12 @@
 """Quantile Huber loss against a direct double loop, and the twin-critic reductions on hand-made tensors."""
 
+import os
+
 import numpy as np
 import pytest
 import torch as th
 
-from sb3_d4td3.common import quantile_huber
+from sb3_d4td3.common import native, quantile_huber
 from sb3_d4td3.common.losses import (
     quantile_huber_loss,
     quantile_huber_loss_broadcast,
@@ -72,15 +74,27 @@ def test_quantile_huber_loss_matches_direct_formula(case, with_weights, monkeypa
     np.testing.assert_allclose(
         quantile_huber_loss_broadcast(current, target, kappa=kappa).detach().numpy(), expected_loss, rtol=2e-5, atol=1e-5
     )
-    monkeypatch.setattr(quantile_huber, "_CPU_MERGE", False)
-    loss_sum, grad_sum = quantile_huber.rho_sums(current.detach(), target, quantile_midpoints(n_quantiles), kappa, 1.0, True)
-    scale_ij = n_quantiles * n_targets
-    np.testing.assert_allclose(loss_sum.numpy() / scale_ij, expected_loss, rtol=2e-5, atol=1e-5)
-    np.testing.assert_allclose(grad_sum.numpy() / scale_ij, expected_grad, rtol=2e-5, atol=1e-6)
+    # every path of the kernel: the compiled one (when built), the NumPy merge, the binary search used off the CPU
+    taus, scale_ij = quantile_midpoints(n_quantiles), n_quantiles * n_targets
+    for kernel, cpu_merge in ((quantile_huber._native_kernel(), True), (None, True), (None, False)):
+        monkeypatch.setattr(quantile_huber, "_NATIVE", [kernel])
+        monkeypatch.setattr(quantile_huber, "_CPU_MERGE", cpu_merge)
+        loss_sum, grad_sum = quantile_huber.rho_sums(current.detach(), target, taus, kappa, 1.0, True)
+        np.testing.assert_allclose(loss_sum.numpy() / scale_ij, expected_loss, rtol=2e-5, atol=1e-5)
+        np.testing.assert_allclose(grad_sum.numpy() / scale_ij, expected_grad, rtol=2e-5, atol=1e-6)
+        loss_only, no_grad = quantile_huber.rho_sums(current.detach(), target, taus, kappa, 1.0, False)
+        assert no_grad is None and th.equal(loss_only, loss_sum)
 
 
-def test_quantile_huber_loss_full_size_matches_broadcast_and_gradient_flows_only_to_current():
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "numpy"])
+@pytest.mark.parametrize("ordered", [False, True], ids=["random", "sorted"])
+def test_quantile_huber_loss_full_size_matches_broadcast_and_gradient_flows_only_to_current(native, ordered, monkeypatch):
+    if native and quantile_huber._native_kernel() is None:
+        pytest.skip("the compiled kernel is not built (test_install checks that the locked install has it)")
+    monkeypatch.setattr(quantile_huber, "_NATIVE", [quantile_huber._native_kernel() if native else None])
     current, target = random_case(7, 150, 2, 101, 101, 5.0, -200.0)  # several blocks of rows, the last one partial
+    if ordered:  # trained critics' quantiles: (nearly) sorted, the compiled kernel's short walks
+        current, target = current.sort(dim=2).values, target.sort(dim=1).values
     current.requires_grad_(True)
     fast = quantile_huber_loss(current, target)
     slow = quantile_huber_loss_broadcast(current.double(), target.double())
@@ -147,3 +161,10 @@ def test_twin_reduction_rejects_bad_options():
         reduce_twin_quantiles(Z, "mean")
     with pytest.raises(ValueError, match="top_quantiles_to_drop_per_net"):
         reduce_twin_quantiles(Z, "truncate", n_drop_per_net=3)
+
+
+def test_the_compiled_kernel_is_built():
+    """The locked install builds it (so the tests above exercise it): set SB3_D4TD3_PURE_PYTHON where none can be."""
+    if os.environ.get(native.PURE_PYTHON_VAR, "") not in ("", "0"):
+        pytest.skip(f"{native.PURE_PYTHON_VAR} is set")
+    assert quantile_huber._native_kernel() is not None

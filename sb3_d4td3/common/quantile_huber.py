@@ -16,14 +16,22 @@ and then (weights 1 - tau on A and B, tau on C and D):
     dS = (1 - tau) D1 + tau D2,  D1 = kappa a + F(b) - F(a),  D2 = F(c) - F(b) - kappa (M - c)
 
 Ties at a range bound do not matter: L_kappa is C^1 at u = +-kappa and the weight switches where L_kappa(0) = 0.
+
+On the CPU the compiled kernel ``csrc/quantile_huber.c`` evaluates these sums (in double, the counts from pointers
+that walk along the nearly sorted quantiles); without it (:mod:`sb3_d4td3.common.native`) a merge in NumPy and
+PyTorch gives the counts, and off the CPU a binary search.
 """
 
 from __future__ import annotations
 
+import ctypes
 import threading
+from pathlib import Path
 
 import numpy as np
 import torch as th
+
+from sb3_d4td3.common.native import load_library
 
 _BITS = 10  # each of the three counts a, b, c gets 10 bits of one int32
 _MASK = (1 << _BITS) - 1
@@ -31,6 +39,20 @@ _COLUMN_MASK = (1 << 29) - 1  # float64 mantissa bits below float32 precision
 _BLOCK_ROWS = 64  # rows merged at a time: a block's buffers (~1 MB at P = 202, M = 101) stay in L2
 _CPU_MERGE = True  # False: the binary-search path (used off the CPU) everywhere
 _local = threading.local()
+_NATIVE: list = []  # [the compiled kernel's function or None], loaded on first use
+
+
+def _native_kernel():
+    """``qh_rho_sums`` of the compiled library, or None (see :mod:`sb3_d4td3.common.native`)."""
+    if not _NATIVE:
+        lib = load_library(Path(__file__).parent, "_quantile_huber")
+        fn = None if lib is None else lib.qh_rho_sums
+        if fn is not None:
+            ptr, size = ctypes.c_void_p, ctypes.c_long
+            fn.argtypes = [ptr, ptr, ptr, size, size, size, ctypes.c_double, ctypes.c_double, ptr, ptr]
+            fn.restype = ctypes.c_int
+        _NATIVE.append(fn)
+    return _NATIVE[0]
 
 
 def rho_sums(current: th.Tensor, target: th.Tensor, taus: th.Tensor, kappa: float, scale: float, want_grad: bool):
@@ -45,11 +67,18 @@ def rho_sums(current: th.Tensor, target: th.Tensor, taus: th.Tensor, kappa: floa
     """
     batch, n_critics, n_quantiles = current.shape
     n_targets, n_theta = target.shape[1], n_critics * n_quantiles
-    # Centre each sample on its target mean (u = y - theta is translation invariant): small prefix sums.
-    centre = target.mean(dim=1, keepdim=True)
     tau = taus.to(device=current.device, dtype=th.float32).repeat(n_critics)  # tau of every (k, i)
     loss = th.empty(batch, device=current.device)
     grad = th.empty((batch, n_critics, n_quantiles), device=current.device) if want_grad else None
+    kernel = _native_kernel() if current.device.type == "cpu" else None
+    if kernel is not None:
+        theta, y = current.float().contiguous(), target.float().contiguous()
+        out = (loss.data_ptr(), None if grad is None else grad.data_ptr())
+        if kernel(theta.data_ptr(), y.data_ptr(), tau.data_ptr(), batch, n_theta, n_targets, kappa, scale, *out) != 0:
+            raise MemoryError("quantile_huber: the compiled kernel could not allocate its buffers")
+        return loss, grad
+    # Centre each sample on its target mean (u = y - theta is translation invariant): small prefix sums.
+    centre = target.mean(dim=1, keepdim=True)
     if not (_CPU_MERGE and current.device.type == "cpu" and n_targets <= _MASK):
         theta = (current - centre[:, :, None]).reshape(batch, n_theta).float()
         y = (target - centre).float()
