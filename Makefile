@@ -25,7 +25,13 @@ $(VENV)/.installed: $(LOCK) setup.cfg setup.py pyproject.toml
 	$(PIP) check
 	touch $@
 
-install: $(VENV)/.installed
+# The C kernels (built in place by the editable install) again whenever a source changes.
+KERNELS := $(wildcard sb3_d4td3/*/csrc/*.c sb3_d4td3/*/*/csrc/*.c)
+$(VENV)/.kernels: $(VENV)/.installed $(KERNELS)
+	$(PIP) install --no-deps --no-build-isolation -e .
+	touch $@
+
+install: $(VENV)/.installed $(VENV)/.kernels
 
 train: install
 	$(PY) -m sb3_d4td3.train
