@@ -241,6 +241,17 @@ def ablation_report(results: list[dict], pending: list[str]) -> dict:
     return summary
 
 
+def _write_table(
+    name: str, heading: str, columns: tuple[str, ...], rows: list[str], tail: str, summary: dict, results: list, pending: list
+) -> None:
+    """``<name>.{md,json}``: the heading, a table of ``rows`` under ``columns`` (text left, numbers right), ``tail``,
+    the machine and the runs not finished."""
+    aligns = "|".join("---" if c in ("run", "per seed: reward / steps") else "---:" for c in columns)
+    table = heading + f"| {' | '.join(columns)} |\n|{aligns}|\n" + "\n".join(rows) + "\n\n" + tail
+    table += _machine(results) + _footer(pending)
+    write_results(name, {"summary": summary, "pending": pending, "runs": results}, table)
+
+
 def bf16_report(results: list[dict], pending: list[str]) -> dict:
     """bf16 D4TD3's curves against the min-max band of the mujoco suite's fp32 D4TD3 seeds (issue 14's parity)."""
     spec = SUITES["mujoco_bf16"]
@@ -279,11 +290,9 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
         '`precision="bf16"` against the mujoco suite\'s fp32 D4TD3 (same seeds, yml and evaluations: every '
         f"{spec.eval_freq} steps on {spec.eval_episodes} episodes). Curves: `learning_bf16.png` (fp32: min-max band of "
         "its seeds; bf16: one line per seed).\n\n"
-        "| run | seeds | final return | mean over evaluations | wall-clock min/run |\n"
-        "|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n\n" + parity
     )
-    table += _machine(results) + _footer(pending)
-    write_results("learning_bf16", {"summary": summary, "pending": pending, "runs": results}, table)
+    columns = ("run", "seeds", "final return", "mean over evaluations", "wall-clock min/run")
+    _write_table("learning_bf16", table, columns, rows, parity, summary, results, pending)
     return summary
 
 
@@ -336,11 +345,9 @@ def l2m_bf16_report(results: list[dict], pending: list[str]) -> dict:
         '`precision="bf16"` against the l2m suite\'s fp32 D4TD3 (same yml, seeds and budget: 22 envs, nets [512, 512, '
         "256], 10 updates per 22 steps). Experiment 2: 50 fixed-seed episodes of at most 2500 steps per run; Experiment "
         "1's curves: `learning_l2m_bf16.png`.\n\n"
-        "| run | seeds | reward (mean ± std of run means) | steps | per seed: reward / steps | wall-clock min/run |\n"
-        "|---|---:|---:|---:|---|---:|\n" + "\n".join(rows) + "\n\n" + parity
     )
-    table += _machine(results) + _footer(pending)
-    write_results("learning_l2m_bf16", {"summary": summary, "pending": pending, "runs": results}, table)
+    columns = ("run", "seeds", "reward (mean ± std of run means)", "steps", "per seed: reward / steps", "wall-clock min/run")
+    _write_table("learning_l2m_bf16", table, columns, rows, parity, summary, results, pending)
     return summary
 
 
