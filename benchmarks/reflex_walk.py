@@ -109,7 +109,7 @@ def reference_summary(ref: dict) -> dict:
 def one_step_errors(ref: dict) -> dict:
     """``dynamics="osim"`` started from each of the original's recorded states and stepped once with its excitation:
     the error of the joint rates after that step (rad/s), RMS and mean over the walk. The state: pelvis and joints from
-    the observation (knee translations on MuJoCo's couplings), fibre lengths from the observed ``l``, activations
+    the observation (knee translations on the original's splines), fibre lengths from the observed ``l``, activations
     integrated from the recorded excitations. Separates the model's error from the controller's amplification."""
     import mujoco
 
@@ -120,7 +120,6 @@ def one_step_errors(ref: dict) -> dict:
     m, d, sim = env.model, env.data, env.sim
     body, act, pelvis = ref["body_obs"], ref["action"], ref["pelvis_pos"]
     fibre = [9 + 44 * leg + 11 + 3 * i + 1 for leg in range(2) for i in range(11)]
-    coupled = [(m.eq_obj1id[e], m.eq_obj2id[e], m.eq_data[e, 4::-1]) for e in range(m.neq)]  # slide = poly(angle)
     q = {n: (m.joint(n).qposadr[0], m.joint(n).dofadr[0]) for n in (m.joint(j).name for j in range(m.njnt))}
     activation, h = np.full(22, 0.05), sim.h / sim.muscle_substeps
     errors = []
@@ -137,10 +136,7 @@ def one_step_errors(ref: dict) -> dict:
         d.qpos[:], d.qvel[:] = 0.0, 0.0
         for name, (pos, vel) in values.items():
             d.qpos[q[name][0]], d.qvel[q[name][1]] = pos, vel
-        for slide, angle, coef in coupled:
-            qa, va = m.jnt_qposadr[angle], m.jnt_dofadr[angle]
-            d.qpos[m.jnt_qposadr[slide]] = np.polyval(coef, d.qpos[qa])
-            d.qvel[m.jnt_dofadr[slide]] = np.polyval(np.polyder(coef), d.qpos[qa]) * d.qvel[va]
+        sim.knee.place(m, d)  # the knee translations on the original's splines
         mujoco.mj_forward(m, d)
         sim.muscles.lce, sim.muscles.a = o[fibre] * sim.muscles.lopt, activation.copy()
         sim.reset_forces()

@@ -220,6 +220,51 @@ def test_path_tables_follow_the_original_geometry():
             up, ref_up, _ = lengths(hip + dq.get("hip", 0.0), knee + dq.get("knee", 0.0))
             np.testing.assert_allclose((up - ours) / h, (ref_up - ref) / h, atol=1e-3)  # moment arms, m (30-60 mm)
 
+    # iliopsoas in late swing, its conditional point off above 45 deg hip flexion (the 10 deg hip steps of the first
+    # tables missed its length by up to 0.22 mm there); the applied hip moment arm is MuJoCo's plus the table's
+    ilio, row = m.actuator("iliopsoas_r").id, int(np.flatnonzero(paths.rows == m.actuator("iliopsoas_r").id)[0])
+
+    def body_pose(body):
+        return d.xpos[m.body(body).id].copy(), d.xmat[m.body(body).id].reshape(3, 3).copy()
+
+    for hip in (0.82, 0.93, 1.05):
+        values = []
+        for dq in (0.0, h):
+            fidelity.set_pose(m, d, {"hip_flexion_r": hip + dq, "knee_angle_r": -1.2}, params)
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_fwdVelocity(m, d)
+            coords = {m.joint(j).name: float(d.qpos[m.jnt_qposadr[j]]) for j in range(m.njnt)}
+            ref = reference_path_length(params, muscles["iliopsoas_r"], coords, body_pose)
+            values.append((paths.paths(d)[0][ilio], ref, d.ten_length[m.tendon("iliopsoas_r").id], paths.moments[0][row]))
+        (ours, ref, raw, table), (_, ref_up, raw_up, _) = values
+        assert abs(ours - ref) < 2e-5  # m
+        assert abs((raw_up - raw) / h + table - (ref_up - ref) / h) < 2e-4  # m, of 43 mm
+
+
+def test_knee_translations_follow_the_original_splines():
+    """The knee slides stay on the original's SimmSpline translations (not MuJoCo's quartic fit) while walking, at the
+    spline's slope too (the stance foot's contact velocity depends on it)."""
+    from sb3_d4td3.envs.l2m.tooling.osim_geometry import knee_splines
+
+    env = L2MWalkAroundEnv(difficulty=0, model="2D", dynamics="osim")
+    env.reset(seed=0, options={"init_pose": DATA["reflex_init_pose"]})
+    m, d, knee = env.model, env.data, env.sim.knee
+    params = l2m_model.load_params()
+    splines = []
+    for e in knee.eqs:
+        _, axis, side, _ = m.equality(e).name.split("_")  # knee_tx_r_coupling
+        splines.append(knee_splines(params, side)[axis == "ty"])
+    worst_q, worst_v = 0.0, 0.0
+    for a in DATA["reflex_action"][:60]:  # knee angles of -60..5 deg, rates up to ~6 rad/s
+        env.step(a)
+        for k, sp in enumerate(splines):
+            q, qd = d.qpos[knee.knee_q[k]], d.qvel[knee.knee_v[k]]
+            slope = (sp(q + 1e-7) - sp(q - 1e-7)) / 2e-7
+            worst_q = max(worst_q, abs(d.qpos[knee.slide_q[k]] - (sp(q) - sp(0.0))))
+            worst_v = max(worst_v, abs(d.qvel[knee.slide_v[k]] - slope * qd))
+    assert worst_q < 2e-6  # m (the quartic fit: 0.21 mm)
+    assert worst_v < 2e-4  # m/s (the quartic fit's slope: ~5 mm/s RMS over the walk)
+
 
 def test_runtime_imports_no_tooling():
     """What gym.make runs (both dynamics, both models) imports none of the build tooling."""

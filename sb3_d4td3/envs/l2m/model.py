@@ -124,9 +124,16 @@ def load_model(variant: str = "3D", dynamics: str = "mujoco") -> mujoco.MjModel:
         spec.option.timestep = OSIM_TIMESTEP
     model = spec.compile()
     if dynamics == "osim":
-        with np.load(OSIM_TABLES) as tables:  # knee couplings refitted over the gait's range (tooling/path_corrections)
+        # knee couplings refitted over the gait's range (tooling/path_corrections); while stepping, the simulator's
+        # KneeCoupling replaces them by the original's spline pieces
+        with np.load(OSIM_TABLES) as tables:
             for name, coef in zip(tables["knee_coupling_names"].tolist(), tables["knee_polycoef"], strict=True):
-                model.eq_data[model.equality(name).id, :5] = coef
+                e = model.equality(name).id
+                model.eq_data[e, :5] = coef
+                # the original's knee translations are kinematic (a CustomJoint), not a soft constraint: the stiffest
+                # stable coupling (MuJoCo's smallest time constant, two steps). The MJCF's 5 ms let the loaded knee
+                # lag the spline (MuJoCo's constraint has no p''(q) qdot^2 term): stance foot force 4 N low
+                model.eq_solref[e] = (2.0 * model.opt.timestep, 1.0)
     return model
 
 

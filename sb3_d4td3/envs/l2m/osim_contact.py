@@ -63,10 +63,9 @@ class HuntCrossleyContact:
         v = cvel[:, 3:] + np.cross(w, r)
         fn = self.stiffness * x * np.sqrt(x) * (1.0 - self.damping * v[:, 2])
         # simbody's quirk (reference README): a touching sphere pulled off faster than its spring pushes (f <= 0) ends
-        # the force's loop, so it and the foot's later spheres (heel, toe1, toe2 order) get no force. The simbody
-        # sources in the code index instead clamp the normal force and keep the negative f in the friction (a push
-        # along the slip); this version follows the original's ankle rates more closely (0.28 against 0.38 rad/s RMS
-        # over single steps from the reflex walk's states).
+        # the force's loop (`if (f <= 0) return;` in HuntCrossleyForceImpl::calcForce since simbody commit e7f8d48d,
+        # 2013), so it and the foot's later spheres (heel, toe1, toe2: the order of the .osim's geometry list) get no
+        # force. Older sources (before that commit) clamp the normal force and keep the negative f in the friction.
         pulled = ((x > 0.0) & (fn <= 0.0)).reshape(2, 3)
         if pulled.any():
             fn = np.where(np.logical_or.accumulate(pulled, axis=1).ravel(), 0.0, fn)

@@ -35,12 +35,15 @@ _SIZES = ("nu", "n_rows", "n_limits")
 _PARAMETERS: tuple[str, ...] = ("muscle", "scalar", "offset", "active_lo", "active_hi", "table", "rows", "active_axis")
 _PARAMETERS += ("hip_q", "knee_q", "hip_dof", "knee_dof", "base", "strides", "corner", "radius", "stiffness", "geoms")
 _PARAMETERS += ("bodies", "roots", "sphere_foot", "feet", "upper", "lower", "k_up", "k_low", "damp", "width", "qadr", "dof")
+#: then KneeCoupling's: model.eq_data, the sizes, and its packed arrays
+_KNEE_FIELDS: tuple[tuple[str, type], ...] = (("eq_data", _D), ("n_couplings", _I), ("n_knots", _I), ("eq_stride", _I))
+_KNEE_FIELDS += (("eqs", _D), ("coupling_knee_q", _D), ("knots", _D), ("pieces", _D))
 
 
 class _Kernel(ctypes.Structure):
     """The C ``Kernel`` struct."""
 
-    _fields_ = [*((f, _D) for f in _MUJOCO_FIELDS), *((f, _I) for f in _SIZES), *((f, _D) for f in _PARAMETERS)]
+    _fields_ = [*((f, _D) for f in _MUJOCO_FIELDS), *((f, _I) for f in _SIZES), *((f, _D) for f in _PARAMETERS), *_KNEE_FIELDS]
 
 
 def _load() -> tuple[ctypes.CDLL | None, str]:
@@ -90,7 +93,7 @@ class OsimKernel:
     def __init__(self, sim: OsimSimulator) -> None:
         if _LIB is None:
             raise RuntimeError(REASON)
-        m, d, mus, con, lim, pc = sim.model, sim.data, sim.muscles, sim.contact, sim.limits, sim.paths
+        m, d, mus, con, lim, pc, knee = sim.model, sim.data, sim.muscles, sim.contact, sim.limits, sim.paths, sim.knee
         if len(con.geoms) != 6 or m.nu > 64:
             raise ValueError("the kernel is built for 2 feet x 3 spheres and at most 64 muscles")
         self._keep: list = []  # the arrays whose addresses the struct holds
@@ -139,6 +142,14 @@ class OsimKernel:
             **{f: arr(getattr(lim, f)) for f in ("upper", "lower", "k_up", "k_low", "damp", "width")},
             qadr=arr(lim.qadr, np.int64),
             dof=arr(lim.dof, np.int64),
+            eq_data=field(m.eq_data),
+            n_couplings=len(knee.eqs),
+            n_knots=knee.knots.shape[1],
+            eq_stride=m.eq_data.shape[1],
+            eqs=arr(knee.eqs, np.int64),
+            coupling_knee_q=arr(knee.knee_q, np.int64),
+            knots=arr(knee.knots),
+            pieces=arr(knee.pieces),
         )
         self._struct, self._lib = k, lib  # the struct holds mj_step1 / mj_step2 of `lib`: keep it loaded
         self._ref = ctypes.byref(k)

@@ -12,16 +12,23 @@ same order, one call per env step, ~15x faster), and in NumPy where it is not bu
 
 Approximations kept (each measured; ``benchmarks/results/reflex_walk.md``, ``rollout_comparison.md``):
 
-- the forces are explicit between 0.25 ms physics steps (see ``model.OSIM_TIMESTEP``; 0.125 ms, at half the speed,
-  lowers the one-step joint-rate errors from the original's walk states by a fifth and moves the reflex walk from
-  166 steps and 0.84 deg RMS over 50 steps to 173 steps and 0.76 deg; 0.0625 ms: 174 steps, 0.75 deg);
+- the forces are explicit between 0.25 ms physics steps (see ``model.OSIM_TIMESTEP``): one step from each of the
+  original's walk states misses its joint rates by 0.022 rad/s RMS (0.011 at 0.125 ms, at half the speed; 0.007 at
+  0.0625 ms), mostly a lag of half a physics step in the hips and knees; the reflex walk's joint RMS against the
+  original over its first 50 / 100 steps is 0.16 / 0.38 deg (0.125 ms: 0.06 / 0.07; 0.0625 ms: 0.04 / 0.04);
 - fibre length takes one exponential-Euler step per physics step, activation a midpoint step (the reference's
   activations are matched to 2e-4);
 - MuJoCo's muscle paths (fixed quadriceps insertions with a wrap, conditional points always on) are corrected to the
   original's by tables over hip flexion and knee angle at zero hip adduction (exact in the planar model; applied
-  moment arms within 0.16 mm); the knee translations follow quartic couplings refitted over -90..10 deg (within
-  0.21 mm of the original's splines there; one step from the original's walk states: joint-rate errors a third lower
-  than with the default model's couplings).
+  moment arms within 0.16 mm; the tables' 2.5 deg hip steps keep iliopsoas, whose conditional point drops out above
+  45 deg of hip flexion, within 0.015 mm of the original's length over the walk).
+
+The knee translations are the original's ``SimmSpline`` functions of the knee angle exactly (:class:`KneeCoupling`:
+MuJoCo's coupling polynomial is set to the spline's cubic piece at the current angle before every physics step, and
+the coupling is as stiff as MuJoCo allows, see ``model.load_model``). The quartic fits they replace were within
+0.21 mm but 2 mm/rad in slope, which moved the stance foot's contact points by ~5 mm/s RMS and the regularised friction
+(0.8 F / (0.1 m/s)) with them: the foot's fore-aft force at the original's walk states was off by 0.016 BW RMS (now
+0), and the reflex walk fell at step 166.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from sb3_d4td3.envs.l2m import model as l2m_model
 from sb3_d4td3.envs.l2m import osim_kernel
 from sb3_d4td3.envs.l2m.osim_contact import CoordinateLimits, HuntCrossleyContact
 from sb3_d4td3.envs.l2m.osim_dynamics import ThelenMuscles
+from sb3_d4td3.envs.l2m.splines import SimmSpline
 
 #: the reset activation (osim-rl sets every muscle to 0.05 before ``equilibrateMuscles``)
 RESET_ACTIVATION = 0.05
@@ -117,6 +125,59 @@ class PathCorrection:
         np.add.at(data.qfrc_applied, self.knee_dof, -f * self.moments[1])
 
 
+class KneeCoupling:
+    """The knee translations as the original's CustomJoint computes them: ``SimmSpline`` functions of the knee angle.
+
+    Each of MuJoCo's joint couplings ``knee_t[xy]_[rl]_coupling`` (slide = polynomial of the knee angle) is given the
+    power-basis coefficients of the spline's piece at the current knee angle; the pieces are cubics (the linear
+    extensions outside the knots), so the constraint, its Jacobian and its velocity are the spline's exactly.
+
+    :param model: the ``"osim"`` model (its knee slides are offsets from the tibia's position at knee angle 0)
+    :param joints: the packaged parameter file's ``joints`` entry (the knee's ``spatial_transform`` splines)
+    """
+
+    def __init__(self, model: mujoco.MjModel, joints: dict) -> None:
+        eqs = [e for e in range(model.neq) if model.equality(e).name.endswith("_coupling")]
+        splines = []
+        for e in eqs:
+            _, axis, side, _ = model.equality(e).name.split("_")  # knee_tx_r_coupling
+            st = {t["axis_name"]: t["function"] for t in joints[f"knee_{side}"]["spatial_transform"]}
+            f = st["translation1" if axis == "tx" else "translation2"]
+            splines.append(SimmSpline(f["x"], f["y"]))
+        self.eqs = np.array(eqs)
+        self.slide_q = model.jnt_qposadr[model.eq_obj1id[self.eqs]]
+        self.slide_v = model.jnt_dofadr[model.eq_obj1id[self.eqs]]
+        self.knee_q = model.jnt_qposadr[model.eq_obj2id[self.eqs]]
+        self.knee_v = model.jnt_dofadr[model.eq_obj2id[self.eqs]]
+        n = max(len(sp.x) for sp in splines)
+        self.knots = np.full((len(eqs), n), np.inf)  # padded: a piece index is the number of knots at or below q
+        self.pieces = np.zeros((len(eqs), n + 1, 4))
+        for k, sp in enumerate(splines):
+            self.knots[k, : len(sp.x)] = sp.x
+            seg = sp.segments()
+            seg[:, 0] -= float(sp(0.0))  # the slides are offsets from the knee-angle-0 position
+            self.pieces[k, : len(sp.x) + 1] = seg
+            self.pieces[k, len(sp.x) + 1 :] = seg[-1]
+        self._rows = np.arange(len(eqs))
+
+    def _piece(self, data: mujoco.MjData) -> np.ndarray:
+        q = data.qpos[self.knee_q]
+        return self.pieces[self._rows, (q[:, None] >= self.knots).sum(axis=1)]
+
+    def update(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Set the couplings to the spline pieces at the current knee angles (before ``mj_step1``/``mj_forward``)."""
+        model.eq_data[self.eqs, :4] = self._piece(data)
+        model.eq_data[self.eqs, 4] = 0.0
+
+    def place(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Put the knee slides on the splines (positions and velocities) at the current knee angles and speeds."""
+        c = self._piece(data)
+        q = data.qpos[self.knee_q]
+        data.qpos[self.slide_q] = c[:, 0] + q * (c[:, 1] + q * (c[:, 2] + q * c[:, 3]))
+        data.qvel[self.slide_v] = (c[:, 1] + q * (2.0 * c[:, 2] + q * 3.0 * c[:, 3])) * data.qvel[self.knee_v]
+        self.update(model, data)
+
+
 class OsimSimulator:
     """Steps ``data`` by 0.01 s under the original's force laws.
 
@@ -150,6 +211,7 @@ class OsimSimulator:
         self.contact = HuntCrossleyContact(model, params["contact"])
         self.limits = CoordinateLimits(model, params["coordinate_limit_forces"])
         self.h = model.opt.timestep
+        self.knee = KneeCoupling(model, params["joints"])
         with np.load(PATH_CORRECTIONS) as table:
             self.paths = PathCorrection(model, dict(table))
         self._lmt, self._vmt = np.zeros(model.nu), np.zeros(model.nu)
@@ -175,12 +237,17 @@ class OsimSimulator:
         return osim_kernel.OsimKernel(self)
 
     def reset(self) -> None:
-        """Equilibrate the fibres at the current pose (after ``mj_forward``) and set the forces of that state."""
+        """Put the knees on their splines, equilibrate the fibres at the current pose (after ``mj_forward``) and set
+        the forces of that state."""
+        self.knee.place(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
         self.muscles.equilibrate(self.paths.paths(self.data)[0], RESET_ACTIVATION)
         self._forces()
 
     def reset_forces(self) -> None:
-        """Recompute the forces of the current state, after editing ``data`` (then ``mj_forward``) or the muscles."""
+        """Recompute the forces of the current state, after editing ``data`` (then :meth:`KneeCoupling.place` and
+        ``mj_forward``) or the muscles."""
+        self.knee.update(self.model, self.data)
         self._forces()
 
     def _forces(self) -> None:
@@ -204,6 +271,7 @@ class OsimSimulator:
             lmt, vmt = self._lmt, self._vmt
             mujoco.mj_step2(m, d)
             self._advance_muscles(excitation, lmt, vmt)
+            self.knee.update(m, d)
             mujoco.mj_step1(m, d)
             self._forces()
 
@@ -243,6 +311,7 @@ class OsimSimulator:
             mujoco.mj_step2(m, d)
             t1 = clock()
             self._advance_muscles(excitation, lmt, vmt)
+            self.knee.update(m, d)
             t2 = clock()
             mujoco.mj_step1(m, d)
             t3 = clock()

@@ -1,5 +1,5 @@
 /* The "osim" dynamics' env step (OsimSimulator.step) in one call: n_substeps x (mj_step2, advance the muscles,
- * mj_step1, the forces of the new state).
+ * the knee couplings' spline pieces, mj_step1, the forces of the new state).
  *
  * The NumPy classes are the reference: osim_sim.py (OsimSimulator, PathCorrection), osim_dynamics.py
  * (ThelenMuscles), osim_contact.py (HuntCrossleyContact, CoordinateLimits). The functions below carry their names
@@ -50,6 +50,12 @@ typedef struct {
     /* CoordinateLimits (n_limits) */
     const double *upper, *lower, *k_up, *k_low, *damp, *width;
     const int64_t *qadr, *dof;
+    /* KneeCoupling (n_couplings): model.eq_data (rows of eq_stride), knots (n_knots each, padded with +inf), pieces
+     * (n_knots + 1 cubics of 4 power-basis coefficients each) */
+    double *eq_data;
+    int64_t n_couplings, n_knots, eq_stride;
+    const int64_t *eqs, *coupling_knee_q;
+    const double *knots, *pieces;
 } Kernel;
 
 /* The state osim_step reads and writes, views of one (6 nu + 2 n_rows) array: */
@@ -268,6 +274,22 @@ static void limits_apply(const Kernel *k) /* spring into qfrc_applied, damping i
 }
 
 /* ---- OsimSimulator.step ----------------------------------------------------------------------------------------- */
+/* KneeCoupling.update: each coupling's polynomial := the spline piece at the current knee angle (index = the number
+ * of knots at or below it) */
+static void knee_update(const Kernel *k)
+{
+    for (int64_t c = 0; c < k->n_couplings; c++) {
+        double q = k->qpos[k->coupling_knee_q[c]];
+        const double *knots = k->knots + c * k->n_knots;
+        int64_t piece = 0;
+        for (int64_t j = 0; j < k->n_knots; j++) piece += q >= knots[j];
+        const double *coef = k->pieces + (c * (k->n_knots + 1) + piece) * 4;
+        double *row = k->eq_data + k->eqs[c] * k->eq_stride;
+        for (int j = 0; j < 4; j++) row[j] = coef[j];
+        row[4] = 0.0;
+    }
+}
+
 static double now(void)
 {
     struct timespec t;
@@ -293,6 +315,7 @@ int osim_step(const Kernel *k, double *state, const double *u, int64_t n_substep
         k->step2(k->model, k->data);
         double t1 = timers ? now() : 0.0;
         advance_muscles(k, &st, u, muscle_substeps, h); /* from the forces' state: st.lmt, st.vmt */
+        knee_update(k);
         double t2 = timers ? now() : 0.0;
         k->step1(k->model, k->data);
         double t3 = timers ? now() : 0.0;

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_d4td3.envs.l2m.splines import SimmSpline
+
 
 def os2mj(v) -> np.ndarray:
     """Map an OpenSim vector (x fwd, y up, z right) to MuJoCo (x fwd, y left, z up): (x, -z, y)."""
@@ -18,62 +20,6 @@ def os2mj(v) -> np.ndarray:
 def os_inertia2mj(diag) -> np.ndarray:
     """Principal inertias (Ixx, Iyy, Izz) in OpenSim axes to MuJoCo axes: (Ixx, Izz, Iyy)."""
     return np.array([diag[0], diag[2], diag[1]], dtype=float)
-
-
-class SimmSpline:
-    """Cubic spline with the end conditions of SIMM / OpenSim ``SimmSpline`` (Forsythe, Malcolm & Moler).
-
-    The third derivative at each end matches that of the cubic through the four nearest knots; fewer than four
-    knots fall back to a parabola (3) or a line (2). Outside the knots it extends linearly with the end slope.
-    """
-
-    def __init__(self, x, y):
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        n = len(x)
-        self.x, self.y = x, y
-        b, c, d = np.zeros(n), np.zeros(n), np.zeros(n)
-        if n == 2:
-            b[:] = (y[1] - y[0]) / (x[1] - x[0])
-        elif n == 3:
-            # parabola through the three knots
-            coef = np.polyfit(x - x[0], y, 2)
-            for i in range(n):
-                dx = x[i] - x[0]
-                b[i] = coef[1] + 2 * coef[0] * dx
-                c[i] = coef[0]
-        else:
-            d[:-1] = np.diff(x)
-            slopes = np.diff(y) / d[:-1]
-            b[0], b[-1] = -d[0], -d[n - 2]
-            b[1:-1] = 2 * (d[:-2] + d[1:-1])
-            c[1:-1] = slopes[1:] - slopes[:-1]
-            c0 = c[2] / (x[3] - x[1]) - c[1] / (x[2] - x[0])
-            cn = c[n - 2] / (x[n - 1] - x[n - 3]) - c[n - 3] / (x[n - 2] - x[n - 4])
-            c[0] = c0 * d[0] ** 2 / (x[3] - x[0])
-            c[-1] = -cn * d[n - 2] ** 2 / (x[n - 1] - x[n - 4])
-            for i in range(1, n):  # forward elimination of the tridiagonal system
-                t = d[i - 1] / b[i - 1]
-                b[i] -= t * d[i - 1]
-                c[i] -= t * c[i - 1]
-            c[-1] /= b[-1]
-            for i in range(n - 2, -1, -1):  # back substitution: c = half the second derivative
-                c[i] = (c[i] - d[i] * c[i + 1]) / b[i]
-            b[-1] = slopes[-1] + d[n - 2] * (c[n - 2] + 2 * c[-1])
-            b[:-1] = slopes - d[:-1] * (c[1:] + 2 * c[:-1])
-            d[:-1] = (c[1:] - c[:-1]) / d[:-1]
-            d[-1] = d[n - 2]
-            c *= 3
-        self.b, self.c, self.d = b, c, d
-
-    def __call__(self, q):
-        q = np.asarray(q, dtype=float)
-        i = np.clip(np.searchsorted(self.x, q, side="right") - 1, 0, len(self.x) - 2)
-        dx = q - self.x[i]
-        val = self.y[i] + dx * (self.b[i] + dx * (self.c[i] + dx * self.d[i]))
-        lo, hi = q < self.x[0], q > self.x[-1]
-        val = np.where(lo, self.y[0] + (q - self.x[0]) * self.b[0], val)
-        return np.where(hi, self.y[-1] + (q - self.x[-1]) * self.b[-1], val)
 
 
 def knee_splines(params: dict, side: str = "r") -> tuple[SimmSpline, SimmSpline]:

@@ -3,17 +3,18 @@
 The MJCF approximates the original's moving path points (rect_fem and vasti insertions, a function of knee angle)
 by a fixed point and a wrap, and keeps its conditional points (hamstrings, gastroc, iliopsoas) always on. The differences
 ``L_original - L_mujoco`` depend on the hip flexion and knee angles of the muscle's leg (hip adduction is held at 0):
-they and their derivatives (1e-5 rad central differences) are tabulated over hip flexion -40..130 deg (10 deg
-steps) and knee angle -124..16 deg (2 deg steps) in ``assets/osim_path_corrections.npz``, once with the muscle's
+they and their derivatives (1e-5 rad central differences) are tabulated over hip flexion -40..130 deg (2.5 deg
+steps: at 10 deg, iliopsoas, whose conditional point drops out above 45 deg, was off by up to 0.22 mm, 0.008 Fmax, in
+late swing) and knee angle -124..16 deg (2 deg steps) in ``assets/osim_path_corrections.npz``, once with the muscle's
 conditional path point on and once with it off (each branch is smooth). The ``"osim"`` dynamics picks the branch by
 the point's hip- or knee-angle range, as the original does (its length jumps where the point switches), interpolates
 bilinearly, adds the length to the path length and the derivatives to the moment arms about hip and knee. Every
 other muscle gets the constant difference at the default pose.
 
-The file also holds the ``"osim"`` model's knee couplings (``knee_polycoef``): MuJoCo's quartic polynomials of the
-knee translations refitted to the original's splines over the gait's range, -90..10 deg (within 0.21 mm there; the
-default model's fit spans -120..10 deg, 0.46 mm); stepped once from each state of the original's reflex walk, this
-refit lowers the joint-rate errors by a third.
+The file also holds the ``"osim"`` model's initial knee couplings (``knee_polycoef``): MuJoCo's quartic polynomials of
+the knee translations refitted to the original's splines over the gait's range, -90..10 deg (within 0.21 mm there;
+the default model's fit spans -120..10 deg, 0.46 mm). While stepping, ``osim_sim.KneeCoupling`` replaces them by the
+splines' own cubic pieces.
 
 Run: ``python -m sb3_d4td3.envs.l2m.tooling.path_corrections``.
 """
@@ -30,7 +31,7 @@ from sb3_d4td3.envs.l2m.tooling import fidelity
 from sb3_d4td3.envs.l2m.tooling.osim_geometry import knee_splines, reference_path_length
 
 OUT = l2m_model.OSIM_TABLES
-HIP_DEG = (-40.0, 10.0, 18)  # start, step, count
+HIP_DEG = (-40.0, 2.5, 69)  # start, step, count
 KNEE_DEG = (-124.0, 2.0, 71)  # includes 0 (the default pose) as a grid point
 H = 1e-5
 KNEE_FIT_DEG = (-90.0, 10.0)
