@@ -2,11 +2,13 @@
 
 ``python -m benchmarks.env_speed`` (``--quick`` for a short smoke run). Measures, in one process:
 
-- raw MuJoCo: ``mj_step`` of the env's model over the same 0.01 s per step, random excitations, reset on a fall;
-- the env (unwrapped, and through ``gym.make`` with its wrappers) with random actions, resets included;
+- raw MuJoCo: ``mj_step`` of the ``dynamics="mujoco"`` model over the same 0.01 s per step, random excitations,
+  reset on a fall;
+- the ``dynamics="mujoco"`` env (unwrapped, and through ``gym.make`` with its wrappers) with random actions, resets
+  included;
 - the parts of an env step (target field, body readout);
-- ``SubprocVecEnv`` throughput with 1, 2, 4 and 22 workers (bounded by the machine's cores);
-- the ``dynamics="osim"`` env (the original's muscles, contact and limits computed between MuJoCo steps, by the
+- ``SubprocVecEnv`` throughput with 1, 2, 4 and 22 workers of the default env (bounded by the machine's cores);
+- the ``dynamics="osim"`` env (the default; the original's muscles, contact and limits computed between MuJoCo steps, by the
   compiled kernel where built, else in NumPy): steps per CPU-second with its default backend and with NumPy's, the
   time per step split into MuJoCo (``mj_step`` from the same states), the forces (the rest of ``sim.step``) and the
   rest of the env step, and the step's own profile: physics (``mj_step1``/``mj_step2``), muscles (fibre and
@@ -185,8 +187,8 @@ def main(argv: list[str] | None = None) -> None:
     workers, seconds = ((1, 2), 1.0) if args.quick else ((1, 2, 4, 22), 5.0)
 
     load_before = os.getloadavg()[0]
-    env = L2MWalkAroundEnv()
-    wrapped = gym.make("L2MWalkAround-v0")
+    env = L2MWalkAroundEnv(dynamics="mujoco")
+    wrapped = gym.make("L2MWalkAround-v0", dynamics="mujoco")
     actions = _actions(n_steps)
     raw, ours, made, episodes = [], [], [], 0
     for _ in range(repeats):  # interleaved, so that load changes hit every variant alike
@@ -238,12 +240,13 @@ def main(argv: list[str] | None = None) -> None:
         "| measure | steps/s (wall) | steps/CPU-s | target |",
         "|---|---|---|---|",
         f"| raw `mj_step` ({env.n_substeps} x {env.model.opt.timestep * 1e3:g} ms) | {raw_rate:,.0f} | {raw_cpu:,.0f} | |",
-        f"| `L2MWalkAroundEnv` (random actions, resets included) | {env_rate:,.0f} | {env_cpu:,.0f} | >= 1,500 |",
-        f"| `gym.make('L2MWalkAround-v0')` (with its wrappers) | {make_rate:,.0f} | {make_cpu:,.0f} | |",
+        f'| `L2MWalkAroundEnv(dynamics="mujoco")` (random actions, resets included) | {env_rate:,.0f} | {env_cpu:,.0f} '
+        "| >= 1,500 |",
+        f"| the same through `gym.make` (with its wrappers) | {make_rate:,.0f} | {make_cpu:,.0f} | |",
         f"| env time / raw `mj_step` time | {overhead:.2f}x | {overhead_cpu:.2f}x | <= {TARGET_OVERHEAD}x |",
         f"| env vs the original (13 steps/CPU-s) | | {env_cpu / ORIGINAL_STEPS_PER_S:,.0f}x | >= {TARGET_SPEEDUP:.0f}x |",
     ]
-    rows += [f"| SubprocVecEnv, {n} worker{'s' * (n > 1)} (total) | {v:,.0f} | | |" for n, v in vec.items()]
+    rows += [f"| SubprocVecEnv, {n} worker{'s' * (n > 1)} (total, default dynamics) | {v:,.0f} | | |" for n, v in vec.items()]
     rows.append(
         f"\nParts of an env step: target field {parts_us['target_field']:.1f} us, body readout "
         f"{parts_us['body_readout']:.1f} us, physics {parts_us['mj_step_x_substeps']:.1f} us."
@@ -251,7 +254,7 @@ def main(argv: list[str] | None = None) -> None:
     split = osim["us_per_step"]
     measured = ("sim_step", "mujoco", "forces", "env_rest", "observation")
     rows.append(
-        f'\n`dynamics="osim"` ({osim["n_substeps"]} x {osim["timestep"] * 1e3:g} ms physics steps, '
+        f'\n`dynamics="osim"`, the default ({osim["n_substeps"]} x {osim["timestep"] * 1e3:g} ms physics steps, '
         f"{osim['muscle_substeps']} fibre step(s) each; backend {osim['backend']!r}): {osim['steps_per_s']:,.0f} steps/s "
         f"wall, {osim['steps_per_cpu_s']:,.0f} steps/CPU-s ({osim['steps_per_cpu_s'] / ORIGINAL_STEPS_PER_S:,.1f}x the "
         f"original; target >= 1,300; the NumPy backend: {osim['numpy_steps_per_cpu_s']:,.0f}). CPU time per step: "

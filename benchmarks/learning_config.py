@@ -16,8 +16,10 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = RESULTS / "learning"
 #: checkpoints (model, replay buffer, state) live outside the work tree: ``$SB3_D4TD3_CHECKPOINTS`` or this
 CHECKPOINTS_VAR, CHECKPOINTS_DEFAULT = "SB3_D4TD3_CHECKPOINTS", "~/.cache/sb3_d4td3/learning"
-#: the L2M suites' dynamics, in one place (README "Dynamics": ``"osim"`` is opt-in and runs at ~76 steps/s)
-L2M_DYNAMICS = "mujoco"
+#: the dynamics of the issue-15 L2M suites (l2m2d, l2m_long): the original's force laws, the env's default
+L2M_DYNAMICS = "osim"
+#: the l2m suite's runs (and their bf16 twins) were made on the MuJoCo dynamics, the default before "osim" walked
+L2M_OLD_DYNAMICS = "mujoco"
 
 
 @dataclass(frozen=True)
@@ -91,6 +93,7 @@ SUITES = {
         checkpoint_freq=11_000,
         test_every_updates=500,
         final_episodes=50,
+        env_kwargs={"dynamics": L2M_OLD_DYNAMICS},
     ),
     # issue 15: the paper's configuration (the package ymls) on the planar walker, 100k updates
     "l2m2d": Suite(
@@ -145,6 +148,7 @@ SUITES = {
         checkpoint_freq=11_000,
         test_every_updates=500,
         final_episodes=50,
+        env_kwargs={"dynamics": L2M_OLD_DYNAMICS},
         variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
     ),
 }

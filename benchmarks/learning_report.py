@@ -26,8 +26,8 @@ NOTES = {
         "> **STALE: made on the pre-closed-loop dynamics.** These runs used `L2MWalkAround-v0`'s MuJoCo "
         "muscles, soft contact and solver limits, under which the original's reflex controller falls after "
         "193 steps and misses the original's joint angles by 8.2 deg RMS over 50 steps (`reflex_walk.md`). "
-        'Issue 13 added the original\'s dynamics (`dynamics="osim"`); the learning issue re-runs these '
-        "results.\n\n"
+        "The original's dynamics (`dynamics=\"osim\"`), under which that controller walks the original's 10 s, "
+        "are the default now; the learning issue re-runs these results on them.\n\n"
     ),
 }
 
@@ -343,7 +343,8 @@ def l2m_bf16_report(results: list[dict], pending: list[str]) -> dict:
     table = (
         f"# bf16 parity: D4TD3 on {env_id}, the l2m suite's scaled run ({results[0]['n_updates']} updates)\n\n"
         '`precision="bf16"` against the l2m suite\'s fp32 D4TD3 (same yml, seeds and budget: 22 envs, nets [512, 512, '
-        "256], 10 updates per 22 steps). Experiment 2: 50 fixed-seed episodes of at most 2500 steps per run; Experiment "
+        "256], 10 updates per 22 steps; both on `dynamics='mujoco'`, the l2m suite's). Experiment 2: 50 fixed-seed "
+        "episodes of at most 2500 steps per run; Experiment "
         "1's curves: `learning_l2m_bf16.png`.\n\n"
     )
     columns = ("run", "seeds", "reward (mean ± std of run means)", "steps", "per seed: reward / steps", "wall-clock min/run")

@@ -259,7 +259,7 @@ def osim_section(params: dict) -> tuple[str, dict]:
 
 
 def main() -> None:
-    model, params = mjmodel.load_model(), fidelity.load_params()
+    model, params = mjmodel.load_model(dynamics="mujoco"), fidelity.load_params()
     masses, data = mass_table(model, params)
     arms, d_arms = moment_arm_table(model, params)
     lengths, d_len = length_table(model, params)

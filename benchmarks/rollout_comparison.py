@@ -122,7 +122,7 @@ def plot(results: dict, path: Path) -> None:
 
 
 def main() -> None:
-    model = mjmodel.load_model()
+    model = mjmodel.load_model(dynamics="mujoco")
     results = {name: {dyn: compare(model, name, dyn) for dyn in DYNAMICS} for name in ROLLOUTS}
     rows = [
         "| rollout | dynamics | original steps | our fall step | ratio | pelvis height max dev, 30 steps (cm) | RMS dev: "

@@ -136,7 +136,7 @@ def test_reset_observation_against_the_original():
 
 def test_observation_matches_mujoco_quantities():
     """GRF vs a brute-force loop over contacts (mj_contactForce); muscles vs the model's own fibre state."""
-    env = L2MWalkAroundEnv()
+    env = L2MWalkAroundEnv(dynamics="mujoco")  # MuJoCo's own contacts and actuators
     env.reset(seed=4)
     rng = np.random.default_rng(4)
     for _ in range(8):
@@ -218,7 +218,7 @@ def test_init_pose():
 def test_footstep_reward_wiring(reward_round, weight):
     """Lift the walker, drop it back: the landing is a footstep paid 0.1 + 10 dt - w |D| - E (round 1: w = 1, round 2:
     w = 3; difficulty 0 defaults to round 1), all from the raw simulator state and the constant field (1.4, 0) m/s."""
-    env = L2MWalkAroundEnv(difficulty=0, reward_round=reward_round)
+    env = L2MWalkAroundEnv(difficulty=0, reward_round=reward_round, dynamics="mujoco")  # activations: data.act
     env.reset(seed=2)
     m, d = env.model, env.data
     vx, vz = m.joint("pelvis_tx").dofadr[0], m.joint("pelvis_tz").dofadr[0]
@@ -319,11 +319,14 @@ def test_registration_and_max_episode_steps_override():
     assert trunc and info["reward_time_limit_bonus"] == pytest.approx(10.4)
 
 
-def test_actions_are_clipped_and_checked():
-    env = L2MWalkAroundEnv()
+@pytest.mark.parametrize("dynamics", ["osim", "mujoco"])
+def test_actions_are_clipped_and_checked(dynamics):
+    env = L2MWalkAroundEnv(dynamics=dynamics)
     env.reset(seed=0)
     env.step(np.r_[np.full(11, 2.0), np.full(11, -1.0)])
-    np.testing.assert_array_equal(env.data.ctrl, np.r_[np.ones(11), np.zeros(11)])
+    # the excitations held: MuJoCo's ctrl, or the osim muscles' input (their ctrl holds tendon forces)
+    held = env.data.ctrl if dynamics == "mujoco" else env._excitation
+    np.testing.assert_array_equal(held, np.r_[np.ones(11), np.zeros(11)])
     for bad in (np.zeros(21), np.zeros((1, 22)), np.r_[np.nan, np.zeros(21)], np.r_[np.inf, np.zeros(21)]):
         with pytest.raises(ValueError, match="action"):
             env.step(bad)
@@ -386,13 +389,13 @@ def _blowup_episode(env: L2MWalkAroundEnv, ankle_damping: float | None) -> list[
 
 
 def test_ankle_limit_stays_stable():
-    steps = _blowup_episode(L2MWalkAroundEnv(), None)
+    steps = _blowup_episode(L2MWalkAroundEnv(dynamics="mujoco"), None)  # recorded on the MuJoCo dynamics
     assert len(steps) == 13 and max(s[0] for s in steps) < 20.0 and not any(s[3] for s in steps)
 
 
 def test_velocity_guard_ends_a_blowup():
     # The uncapped damping reproduces the blow-up; the guard ends it on its first step past MAX_QVEL, paying 0.
-    steps = _blowup_episode(L2MWalkAroundEnv(), 1313.97)
+    steps = _blowup_episode(L2MWalkAroundEnv(dynamics="mujoco"), 1313.97)
     *before, last = steps
     assert last[2] and last[3] and last[1] == 0.0 and last[0] > 500.0
     assert all(s[0] < 1000.0 and not s[3] for s in before)

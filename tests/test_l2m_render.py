@@ -55,7 +55,7 @@ def test_muscles_coloured_by_activation(dynamics):
 
 
 def test_muscle_colour_follows_activation_each_frame():
-    env = _env(difficulty=0)
+    env = _env(difficulty=0, dynamics="mujoco")  # activations in data.act
     act = env.data.act[env.model.actuator_actadr[: env.model.nu]]
     assert act.max() < 0.1
     zero = env.render()

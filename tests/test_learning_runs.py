@@ -155,4 +155,7 @@ def test_the_ablation_variants_and_bf16_pass_their_kwargs():
     assert model.precision == "bf16" and kwargs["precision"] == "'bf16'" and bf16.envs == ("Hopper-v5",)
     env.close()
     # the existing suites are built as before
-    assert SUITES["mujoco"].model_kwargs("d4td3") == {"net_arch": [256, 256]} and SUITES["l2m"].env_kwargs == {}
+    assert SUITES["mujoco"].model_kwargs("d4td3") == {"net_arch": [256, 256]}
+    # the l2m suite (and its bf16 twin) stay on the dynamics of their first runs; the issue-15 suites on the default
+    assert SUITES["l2m"].env_kwargs == SUITES["l2m_bf16"].env_kwargs == {"dynamics": "mujoco"}
+    assert SUITES["l2m2d"].env_kwargs["dynamics"] == SUITES["l2m_long"].env_kwargs["dynamics"] == "osim"

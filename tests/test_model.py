@@ -22,7 +22,7 @@ def params():
 
 @pytest.fixture(scope="module")
 def model():
-    return mjmodel.load_model()
+    return mjmodel.load_model(dynamics="mujoco")
 
 
 @pytest.fixture(scope="module")

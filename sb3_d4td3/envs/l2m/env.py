@@ -95,9 +95,10 @@ class L2MWalkAroundEnv(gym.Env):
     :param model: ``"3D"`` (default) or ``"2D"``, osim-rl's planar model (``change_model(model='2D')``): pelvis
         list, rotation and lateral translation and both hip adductions locked at 0 (the pose's ``v_right`` and
         hip abductions are then ignored); actions and observations keep their sizes
-    :param dynamics: ``"mujoco"`` (default: MuJoCo's muscles, soft contact and solver limits, fitted to the
-        original) or ``"osim"`` (the original's compliant-tendon Thelen muscles with fibre state, Hunt-Crossley
-        contact and coordinate limit forces, computed between MuJoCo steps; see :mod:`.osim_sim`)
+    :param dynamics: ``"osim"`` (default: the original's compliant-tendon Thelen muscles with fibre state,
+        Hunt-Crossley contact and coordinate limit forces, computed between MuJoCo steps; see :mod:`.osim_sim`) or
+        ``"mujoco"`` (MuJoCo's own muscles, soft contact and solver limits, fitted to the original at rest: ~4x
+        faster, but the original's reflex controller falls on it after 193 steps)
     :param render_mode: ``None``, ``"rgb_array"`` (offscreen; ``MUJOCO_GL=egl`` or ``osmesa`` headless) or ``"human"``
     :param width: image width for ``rgb_array``
     :param height: image height for ``rgb_array``
@@ -116,7 +117,7 @@ class L2MWalkAroundEnv(gym.Env):
         time_limit: int | None = None,
         init_pose: Any = None,
         model: str = "3D",
-        dynamics: str = "mujoco",
+        dynamics: str = "osim",
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,

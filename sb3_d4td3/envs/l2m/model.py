@@ -85,7 +85,7 @@ def _model_bytes() -> bytes:
     return XML_PATH.read_bytes()
 
 
-def load_model(variant: str = "3D", dynamics: str = "mujoco") -> mujoco.MjModel:
+def load_model(variant: str = "3D", dynamics: str = "osim") -> mujoco.MjModel:
     """A fresh ``MjModel`` compiled from the packaged XML (compilation takes a few milliseconds).
 
     :param variant: ``"3D"`` or ``"2D"``: the planar model, whose :data:`PLANAR_LOCKED` joints (and their limit

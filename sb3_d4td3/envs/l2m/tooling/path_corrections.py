@@ -63,7 +63,7 @@ def fit() -> dict[str, np.ndarray]:
     and ``knee_grid`` ((start, step, n), deg), and ``table`` (muscle, branch off/on, quantity length/d hip/d knee,
     hip, knee), float32."""
     params = l2m_model.load_params()
-    model = l2m_model.load_model("3D")  # the same muscle paths as the "osim" model (which reads this file)
+    model = l2m_model.load_model("3D", "mujoco")  # the same muscle paths as the "osim" model (which reads this file)
     data = mujoco.MjData(model)
     muscles = {m["name"]: m for m in params["muscles"]}
     fidelity.set_pose(model, data, {}, params)
