@@ -19,7 +19,7 @@ from sb3_d4td3.envs.l2m.tooling.osim_geometry import merged_foot
 FLEXED = {"hip_flexion_r": 0.6, "knee_angle_r": -1.0, "ankle_angle_r": 0.2, "hip_adduction_r": 0.1}
 
 APPROXIMATIONS = """
-## Approximations (the default `dynamics="mujoco"`; the `"osim"` dynamics replaces 1-5, 8 (paths), 9 and 10)
+## Approximations (`dynamics="mujoco"`; the default, `"osim"`, replaces 1-5, 8 (paths), 9 and 10)
 
 1. **Rigid tendons.** MuJoCo muscles have no tendon elasticity: normalised fibre length is (L_mtu - s_eff) / lopt
    with L0 = lopt. The effective slack length s_eff makes it equal, at the default pose, the Thelen equilibrium fibre
@@ -244,8 +244,9 @@ def osim_section(params: dict) -> tuple[str, dict]:
     l_err = float(np.abs(env.sim.muscles.observation()[1][:11] - ref["reset_fiber_length_r"]).max())
     load = env.sim.contact.foot_force[:, 2] / mjmodel.BODY_WEIGHT
     text = (
-        "The original's force laws computed in NumPy between MuJoCo steps (`sb3_d4td3/envs/l2m/osim_*.py`): "
-        "compliant-tendon Thelen 2003 muscles with fibre state, Hunt-Crossley contact, coordinate limit forces; the "
+        "The default dynamics: the original's force laws computed between MuJoCo steps (`sb3_d4td3/envs/l2m/osim_*.py`, "
+        "compiled in `csrc/osim_kernel.c`): compliant-tendon Thelen 2003 muscles with fibre state, Hunt-Crossley "
+        "contact, coordinate limit forces, the knee translations on the original's splines; the "
         "paths MuJoCo cannot express are corrected by tables over hip flexion and knee angle "
         "(`assets/osim_path_corrections.npz`). Applied moment arms (MuJoCo's path derivative plus the table's) of "
         f"all muscles within {1e3 * worst:.2f} mm of the original's path at the default and flexed poses (rows: "
