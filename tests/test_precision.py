@@ -102,3 +102,29 @@ def test_bf16_saturated_actor_still_gets_the_float32_gradient():
     fp32 = output_layer_grad(th.autocast("cpu", enabled=False))
     assert fp32.abs().max() > 0
     th.testing.assert_close(bf16, fp32, rtol=0.05, atol=1e-3 * fp32.abs().max().item())
+
+
+def test_bf16_target_copies_follow_the_targets_through_updates_and_loads(tmp_path):
+    """The bfloat16 copies of the target networks hold the targets' weights rounded (output layers exactly), after
+    soft updates and after a load; oracle: the targets themselves."""
+    model = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", **SMALL)
+    model.learn(120)  # updates, with soft updates of the targets
+
+    def check() -> None:
+        actor_copy, critic_copy = model.policy.target_networks()
+        for target, target_copy in ((model.actor_target, actor_copy), (model.critic_target, critic_copy)):
+            names = dict(target_copy.named_parameters())
+            dtypes = set()
+            for name, param in target.named_parameters():
+                dtypes.add(names[name].dtype)
+                th.testing.assert_close(names[name], param.to(names[name].dtype), rtol=0, atol=0)
+            assert dtypes == {th.bfloat16, th.float32}  # hidden layers bf16, output layer float32
+
+    check()
+    other = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", **{**SMALL, "seed": 1})
+    other.save(tmp_path / "other.zip")
+    model.set_parameters(str(tmp_path / "other.zip"))  # new target weights, loaded in place
+    check()
+    fp32 = D4TD3("MlpPolicy", "Pendulum-v1", **SMALL)
+    actor_target, critic_target = fp32.policy.target_networks()
+    assert actor_target is fp32.actor_target and critic_target is fp32.critic_target  # fp32: the targets themselves

@@ -9,6 +9,7 @@ of those see them.
 from __future__ import annotations
 
 import contextlib
+import copy
 from typing import Any
 
 import torch as th
@@ -33,3 +34,30 @@ def autocast(precision: str, device: th.device | str) -> contextlib.AbstractCont
     if precision == "fp32":
         return contextlib.nullcontext()
     return th.autocast(th.device(device).type, dtype=th.bfloat16)
+
+
+class Bfloat16Copy:
+    """A copy of a network whose weights are held in bfloat16, for no-grad forward passes under :func:`autocast`.
+
+    Autocast casts every float32 weight on every call; a target network changes only at its soft update, so a
+    copy refreshed then (:meth:`refresh`, one cast per update) saves the casts of every other pass. Layers named in
+    ``keep_float32`` (the output layers, which run in float32) and all buffers keep their dtype.
+
+    :param source: the float32 network (not modified)
+    :param keep_float32: name prefixes of the parameters that stay float32 (e.g. ``"mu.4."``)
+    """
+
+    def __init__(self, source: th.nn.Module, keep_float32: tuple[str, ...] = ()) -> None:
+        self.source = source
+        self.module = copy.deepcopy(source).requires_grad_(False)
+        for name, param in self.module.named_parameters():
+            if param.is_floating_point() and not name.startswith(keep_float32):
+                param.data = param.data.to(th.bfloat16)
+        sources: list[th.Tensor] = [*source.parameters(), *source.buffers()]
+        self._pairs = list(zip(sources, [*self.module.parameters(), *self.module.buffers()], strict=True))
+
+    @th.no_grad()
+    def refresh(self) -> None:
+        """Copy (and round) the source's current parameters and buffers into the copy."""
+        for src, dst in self._pairs:
+            dst.copy_(src)

@@ -257,6 +257,7 @@ class D4TD3(TD3):
         actor_members = 1 if self.actor_critic == "first" else None
         actor_losses, critic_losses, priorities_mean = [], [], []
         autocast = self.policy.autocast  # bf16: the forward passes in bfloat16, their outputs back to float32
+        actor_target, critic_target = self.policy.target_networks()  # bf16: copies with bfloat16 weights
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -266,14 +267,14 @@ class D4TD3(TD3):
             with th.no_grad():
                 # a' = clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
                 with autocast():
-                    next_actions = self.actor_target(data.next_observations).float()
+                    next_actions = actor_target(data.next_observations).float()
                 if self.target_policy_noise > 0:
                     noise = th.randn_like(next_actions).mul_(self.target_policy_noise)
                     noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
                     next_actions = (next_actions + noise).clamp_(-1, 1)
                 # Z(s', a') from the target critics, reduced over critics (clipped double Q on distributions)
                 with autocast():
-                    next_quantiles = self.critic_target(data.next_observations, next_actions).float()
+                    next_quantiles = critic_target(data.next_observations, next_actions).float()
                 next_quantiles = reduce_twin_quantiles(next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net)
                 # Y = R + (1 - done) * gamma^k * Z(s', a'), shape (batch, M)
                 target = data.rewards + (1 - data.dones) * discounts * next_quantiles
@@ -328,6 +329,7 @@ class D4TD3(TD3):
         polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
         polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
         polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+        self.policy.refresh_target_copies()
 
     def learn(
         self: SelfD4TD3,

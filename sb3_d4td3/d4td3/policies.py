@@ -18,7 +18,7 @@ from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
 from sb3_d4td3.common.nested_dict import flatten_dict_obs
-from sb3_d4td3.common.precision import autocast, check_precision
+from sb3_d4td3.common.precision import Bfloat16Copy, autocast, check_precision
 from sb3_d4td3.d4td3.checks import check_critic_sizes
 from sb3_d4td3.d4td3.critics import BatchedLinear, QuantileCriticEnsemble
 
@@ -125,6 +125,36 @@ class D4TD3Policy(TD3Policy):
         data = super()._get_constructor_parameters()
         data.update(n_quantiles=self.n_quantiles, precision=self.precision)
         return data
+
+    def target_networks(self) -> tuple[nn.Module, nn.Module]:
+        """The target actor and critics for a no-grad forward pass under :meth:`autocast`: themselves in ``"fp32"``;
+        in ``"bf16"``, :class:`~sb3_d4td3.common.precision.Bfloat16Copy` copies (output layers float32), refreshed by
+        :meth:`refresh_target_copies` after each soft update instead of cast on every pass."""
+        if self.precision == "fp32":
+            return self.actor_target, self.critic_target
+        copies: tuple[Bfloat16Copy, Bfloat16Copy] | None = getattr(self, "_bf16_targets", None)
+        if copies is None or not self._copies_current(*copies):
+            actor_out = f"mu.{len(self.actor_target.mu) - 2}."
+            critic_out = f"layers.{len(self.critic_target.layers) - 1}."
+            copies = (Bfloat16Copy(self.actor_target, (actor_out,)), Bfloat16Copy(self.critic_target, (critic_out,)))
+            self._bf16_targets = copies
+        return copies[0].module, copies[1].module
+
+    def _copies_current(self, actor_copy: Bfloat16Copy, critic_copy: Bfloat16Copy) -> bool:
+        """Whether the copies are of the current target networks, on their device."""
+        same = actor_copy.source is self.actor_target and critic_copy.source is self.critic_target
+        device = next(self.actor_target.parameters()).device
+        return same and next(actor_copy.module.parameters()).device == device
+
+    def refresh_target_copies(self) -> None:
+        """Bring the ``"bf16"`` copies of :meth:`target_networks` up to the targets' weights (no-op in ``"fp32"``)."""
+        for target_copy in getattr(self, "_bf16_targets", None) or ():
+            target_copy.refresh()
+
+    def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
+        result = super().load_state_dict(*args, **kwargs)
+        self.refresh_target_copies()  # the targets may have changed
+        return result
 
     def autocast(self) -> contextlib.AbstractContextManager:
         """The context of this policy's forward passes (bfloat16 autocast for ``precision="bf16"``)."""
