@@ -98,7 +98,7 @@ SUITES = {
     # issue 15: the paper's configuration (the package ymls) on the planar walker, 100k updates
     "l2m2d": Suite(
         envs=("L2MWalkAround-v0",),
-        algos=("td3", "d4pg", "d4td3"),
+        algos=("d4td3", "d4pg", "td3"),  # D4TD3 first: a session that finishes one run finishes the paper's
         n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps
         checkpoint_freq=11_000,
         test_every_updates=500,
