@@ -127,7 +127,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--archs", default="512,512,256;256,256", help="net_arch list, ';'-separated")
     parser.add_argument("--threads", default="1,2", help="torch thread counts")
-    parser.add_argument("--steps", type=int, default=4, help="gradient steps per timed call (even)")
+    parser.add_argument("--steps", type=int, default=16, help="gradient steps per timed call (even)")
     parser.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds")
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
@@ -189,7 +189,9 @@ def main() -> None:
         f"device {args.device}\n\n"
         "Same uniform ReplayBuffer for TD3, TQC and D4TD3; D4TD3 (paper) adds the 5-step prioritized buffer; bf16: "
         '`precision="bf16"`. '
-        f"Load average (1 min) before / after: {load[0]} / {load[1]}.\n\n"
+        f"Each timed call runs {args.steps} consecutive gradient steps of one model (a training loop's steady state; "
+        f"the models take turns, {args.rounds} rounds, medians). Load average (1 min) before / after: {load[0]} / "
+        f"{load[1]}.\n\n"
         "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`.\n\n"
         f"| net_arch | threads | {' | '.join(names)} | {' | '.join(RATIOS.values())} |\n"
         f"|---|---|{'---|' * (len(names) + len(RATIOS))}\n"
