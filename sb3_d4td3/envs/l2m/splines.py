@@ -1,5 +1,5 @@
 """OpenSim's ``SimmSpline``: the original's knee translation functions, used at run time by the ``"osim"`` dynamics
-(:class:`~sb3_d4td3.envs.l2m.osim_sim.KneeCoupling`) and by the model tooling."""
+(:class:`~sb3_d4td3.envs.l2m.osim_paths.KneeCoupling`) and by the model tooling."""
 
 from __future__ import annotations
 

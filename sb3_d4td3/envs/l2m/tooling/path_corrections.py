@@ -13,7 +13,7 @@ other muscle gets the constant difference at the default pose.
 
 The file also holds the ``"osim"`` model's initial knee couplings (``knee_polycoef``): MuJoCo's quartic polynomials of
 the knee translations refitted to the original's splines over the gait's range, -90..10 deg (within 0.21 mm there;
-the default model's fit spans -120..10 deg, 0.46 mm). While stepping, ``osim_sim.KneeCoupling`` replaces them by the
+the default model's fit spans -120..10 deg, 0.46 mm). While stepping, ``osim_paths.KneeCoupling`` replaces them by the
 splines' own cubic pieces.
 
 Run: ``python -m sb3_d4td3.envs.l2m.tooling.path_corrections``.
