@@ -103,9 +103,7 @@ class Recorder(BaseCallback):
             os.kill(self.trainer.pool.pid(self.kill), signal.SIGKILL)
             self.killed_after = len(self.trainer.stats.chunks)
         elif self.killed_after is not None and not self.back():
-            # hold the learner back (the samplers wait for it), so the restarted sampler delivers before the run ends:
-            # about a chunk's callback per 16 steps, so 0.5 s each leaves a loaded machine ~30 s for Ray to restart it
-            time.sleep(0.5)
+            time.sleep(0.05)  # hold the learner back, so the restarted sampler delivers before the run ends
         return True
 
 
