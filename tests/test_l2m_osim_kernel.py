@@ -11,7 +11,6 @@ force-velocity curve at low activation, magnifies its fibre length's 1e-13 to 3e
 
 import ctypes
 import ctypes.util
-import os
 import types
 import warnings
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 import pytest
 
 import sb3_d4td3  # noqa: F401  (registers the env)
+from sb3_d4td3.common import native
 from sb3_d4td3.envs.l2m import model as l2m_model
 from sb3_d4td3.envs.l2m import osim_dynamics, osim_kernel, osim_sim
 from sb3_d4td3.envs.l2m.env import L2MWalkAroundEnv
@@ -168,7 +168,7 @@ def test_profiled_kernel_step_times_its_parts_and_changes_nothing():
 
 def test_the_kernel_is_built():
     """The locked install builds it (so the tests exercise the fast path): set SB3_D4TD3_PURE_PYTHON where none can be."""
-    if os.environ.get("SB3_D4TD3_PURE_PYTHON", "") not in ("", "0"):
+    if native.pure_python():
         pytest.skip("SB3_D4TD3_PURE_PYTHON is set")
     assert osim_kernel.available(), osim_kernel.REASON
     assert gym.make("L2MWalkAround-v0", dynamics="osim").unwrapped.sim.backend == "c"

@@ -1,7 +1,5 @@
 """Quantile Huber loss against a direct double loop, and the twin-critic reductions on hand-made tensors."""
 
-import os
-
 import numpy as np
 import pytest
 import torch as th
@@ -165,6 +163,6 @@ def test_twin_reduction_rejects_bad_options():
 
 def test_the_compiled_kernel_is_built():
     """The locked install builds it (so the tests above exercise it): set SB3_D4TD3_PURE_PYTHON where none can be."""
-    if os.environ.get(native.PURE_PYTHON_VAR, "") not in ("", "0"):
+    if native.pure_python():
         pytest.skip(f"{native.PURE_PYTHON_VAR} is set")
     assert quantile_huber._native_kernel() is not None

@@ -15,6 +15,11 @@ from pathlib import Path
 PURE_PYTHON_VAR = "SB3_D4TD3_PURE_PYTHON"
 
 
+def pure_python() -> bool:
+    """Whether :data:`PURE_PYTHON_VAR` asks for the pure-Python paths (set, and neither empty nor ``0``)."""
+    return os.environ.get(PURE_PYTHON_VAR, "") not in ("", "0")
+
+
 def find_library(package_dir: str | Path, name: str) -> Path | None:
     """The file of the compiled library ``name`` (``setup.py``'s extension name, last part) in ``package_dir``.
 
@@ -22,7 +27,7 @@ def find_library(package_dir: str | Path, name: str) -> Path | None:
     :param name: its file name without the platform suffix, e.g. ``"_quantile_huber"``
     :return: its path, or None when it is not built or :data:`PURE_PYTHON_VAR` is set
     """
-    if os.environ.get(PURE_PYTHON_VAR, "") not in ("", "0"):
+    if pure_python():
         return None
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         path = Path(package_dir) / f"{name}{suffix}"

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from sb3_d4td3.common.native import PURE_PYTHON_VAR, find_library
+from sb3_d4td3.common.native import PURE_PYTHON_VAR, find_library, pure_python
 from sb3_d4td3.envs.l2m import osim_dynamics
 
 if TYPE_CHECKING:
@@ -49,7 +49,7 @@ class _Kernel(ctypes.Structure):
 def _load() -> tuple[ctypes.CDLL | None, str]:
     path = find_library(HERE, "_osim_kernel")
     if path is None:
-        if os.environ.get(PURE_PYTHON_VAR, "") not in ("", "0"):
+        if pure_python():
             return None, f"{PURE_PYTHON_VAR} is set"
         return None, f"the compiled kernel (_osim_kernel) is not in {HERE}: {BUILD_HINT}"
     try:
