@@ -7,8 +7,9 @@ regular wheel, and into the editable wheel's root for ``pip install -e``.
 
 Each ``<package>/csrc/<name>.c`` becomes ``<package>/_<name>*.so`` (in place for ``pip install -e``), a plain shared
 library loaded with ctypes (no Python API, no MuJoCo header; :mod:`sb3_d4td3.common.native`): the ``"osim"``
-dynamics' step (``envs/l2m/osim_kernel.py``) and the quantile Huber loss's sums (``common/quantile_huber.py``). Both
-are optional: without a compiler the install goes on, and their callers run the NumPy / PyTorch code.
+dynamics' step (``envs/l2m/osim_kernel.py``), the quantile Huber loss's sums (``common/quantile_huber.py``) and the
+bf16 Adam step (``common/bf16_adam.py``). All are optional: without a compiler the install goes on, and their
+callers run the NumPy / PyTorch code.
 """
 
 import os
@@ -55,6 +56,7 @@ class BuildCtypesExt(build_ext):
 KERNELS = [
     Extension("sb3_d4td3.envs.l2m._osim_kernel", sources=["sb3_d4td3/envs/l2m/csrc/osim_kernel.c"], optional=True),
     Extension("sb3_d4td3.common._quantile_huber", sources=["sb3_d4td3/common/csrc/quantile_huber.c"], optional=True),
+    Extension("sb3_d4td3.common._adam_bf16", sources=["sb3_d4td3/common/csrc/adam_bf16.c"], optional=True),
 ]
 
 setup(cmdclass={"build_py": BuildPyWithPth, "build_ext": BuildCtypesExt}, ext_modules=KERNELS)

@@ -3,16 +3,21 @@
 With ``"bf16"`` the matmuls run in bfloat16 (AMX or AVX512-BF16 on recent x86 CPUs, tensor cores on GPUs) through
 :func:`torch.autocast`; everything that accumulates stays in float32: master weights, optimizer state, target
 networks, n-step targets, losses, importance weights and priorities. Outputs are cast back to float32 before any
-of those see them.
+of those see them. Two kinds of bfloat16 weight copies save autocast's casts: :class:`Bfloat16Copy` for networks
+that only run forward (targets), :class:`Bfloat16Shadows` for networks in training.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import torch as th
+from torch import nn
+
+from sb3_d4td3.common.bf16_adam import adam_step, supports
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -61,3 +66,104 @@ class Bfloat16Copy:
         """Copy (and round) the source's current parameters and buffers into the copy."""
         for src, dst in self._pairs:
             dst.copy_(src)
+
+
+#: the layers whose weights autocast runs in bfloat16, and so :class:`Bfloat16Shadows` shadows
+MATMUL_LAYERS: tuple[type[nn.Module], ...] = (nn.Linear, nn.Conv1d, nn.Conv2d, nn.Conv3d)
+
+
+class Bfloat16Shadows:
+    """bfloat16 copies of a network's matmul weights that stand in for them in its training passes.
+
+    Autocast casts every float32 weight to bfloat16 on every forward pass, and every bfloat16 weight gradient back
+    to float32 in the backward pass. Here the passes run on bfloat16 copies instead (:meth:`swapped`), their
+    gradients stay on the copies in bfloat16, and :meth:`step` runs the optimizer's Adam update of the float32
+    masters from them and writes the new copies, in one pass (:mod:`sb3_d4td3.common.bf16_adam`). The numbers are
+    autocast's (the same roundings of weights and gradients), without the casts. Only parameters of ``layers`` that
+    the optimizer trains are shadowed; the others (names in ``keep_float32``, normalisation layers, a features
+    extractor shared with another network) get float32 gradients and the optimizer's own step, as before.
+
+    :param module: the float32 network
+    :param optimizer: its optimizer, Adam or AdamW (:func:`~sb3_d4td3.common.bf16_adam.supports`)
+    :param keep_float32: name prefixes of parameters left in float32 (the output layers, e.g. ``"mu.4."``)
+    :param layers: the layer types whose parameters are shadowed (:data:`MATMUL_LAYERS` and the like)
+    """
+
+    def __init__(
+        self,
+        module: nn.Module,
+        optimizer: th.optim.Optimizer,
+        keep_float32: tuple[str, ...] = (),
+        layers: tuple[type[nn.Module], ...] = MATMUL_LAYERS,
+    ) -> None:
+        if not supports(optimizer):
+            raise ValueError(f"optimizer must be Adam or AdamW without amsgrad or capturable, got {optimizer!r}")
+        self.module, self.optimizer = module, optimizer
+        trained = {id(param) for group in optimizer.param_groups for param in group["params"]}
+        self._slots: list[tuple[nn.Module, str, nn.Parameter, th.Tensor]] = []  # (layer, name, master, shadow)
+        for layer_name, layer in module.named_modules():
+            if not isinstance(layer, layers):
+                continue
+            for name, param in layer.named_parameters(recurse=False):
+                full_name = f"{layer_name}.{name}" if layer_name else name
+                if id(param) in trained and param.dtype == th.float32 and not full_name.startswith(keep_float32):
+                    self._slots.append((layer, name, param, param.detach().to(th.bfloat16).requires_grad_(True)))
+        self.masters = [slot[2] for slot in self._slots]
+        self.shadows = [slot[3] for slot in self._slots]
+        shadowed = {id(master) for master in self.masters}
+        others = [p for group in optimizer.param_groups for p in group["params"] if id(p) not in shadowed]
+        #: (parameter, shadow or None) of every parameter the optimizer trains: what :meth:`step` steps
+        self._params: list[tuple[th.Tensor, th.Tensor | None]] = [
+            *zip(self.masters, self.shadows, strict=True),
+            *((p, None) for p in others),
+        ]
+        #: the tensors that receive this network's gradients: the shadows and the parameters left in float32
+        self.trainable = self.shadows + [p for p in module.parameters() if p.requires_grad and id(p) not in shadowed]
+
+    @contextlib.contextmanager
+    def swapped(self) -> Iterator[None]:
+        """Within this context the network runs on the shadows (``module.weight`` is the bfloat16 copy)."""
+        for layer, name, _, shadow in self._slots:
+            # a plain tensor in the layer's parameter dict: no re-registration, and autograd sees the shadow
+            layer._parameters[name] = shadow  # type: ignore[assignment]
+        try:
+            yield
+        finally:
+            for layer, name, master, _ in self._slots:
+                layer._parameters[name] = master
+
+    def zero_grad(self) -> None:
+        """Clear the gradients of the shadows and of the optimizer's other parameters (``set_to_none``)."""
+        for param, shadow in self._params:
+            (param if shadow is None else shadow).grad = None
+
+    def step(self) -> None:
+        """The optimizer's Adam step of all its parameters: the shadowed from their shadows' gradients, the others
+        (float32) from their own; its state is the optimizer's, as if it had stepped itself."""
+        adam_step(self.optimizer, self._params)
+
+    @th.no_grad()
+    def refresh(self) -> None:
+        """Round the masters' current values into the shadows (after the masters changed outside :meth:`step`)."""
+        for master, shadow in zip(self.masters, self.shadows, strict=True):
+            shadow.copy_(master)
+
+
+def swapped(shadows: Bfloat16Shadows | None) -> contextlib.AbstractContextManager:
+    """``shadows.swapped()``, or a no-op context for a network without shadows (``None``)."""
+    return contextlib.nullcontext() if shadows is None else shadows.swapped()
+
+
+def optimizer_step(
+    optimizer: th.optim.Optimizer, loss: th.Tensor, shadows: Bfloat16Shadows | None, inputs: Sequence[th.Tensor] | None = None
+) -> None:
+    """zero_grad, backward and step of one network, through its shadows when it has them.
+
+    :param optimizer: the network's optimizer
+    :param loss: the loss to minimise
+    :param shadows: the network's :class:`Bfloat16Shadows`, or None
+    :param inputs: the tensors to differentiate (default: all leaves); with shadows, theirs (``shadows.trainable``)
+    """
+    (shadows or optimizer).zero_grad()
+    loss.backward(inputs=shadows.trainable if shadows is not None and inputs is not None else inputs)
+    (shadows or optimizer).step()

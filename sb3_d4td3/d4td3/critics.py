@@ -138,6 +138,12 @@ class QuantileCriticEnsemble(BaseModel):
         action_weight, _ = params(0, self.action_layer.weight, layers[0].bias)
         # h_1 = x W_x + a W_a + b_1 for every critic (in place where autograd allows: baddbmm's backward needs its
         # operands, not its result; under autocast an in-place op would mix bfloat16 and float32 operands)
+        if th.is_autocast_enabled(features.device.type):
+            # inputs without gradient: cast once, then expand (autocast would cast the k copies); with one, autocast
+            # casts after the expand, so that the k critics' gradients add up in float32
+            dtype = th.get_autocast_dtype(features.device.type)
+            features = features if features.requires_grad else features.to(dtype)
+            actions = actions if actions.requires_grad else actions.to(dtype)
         h = th.baddbmm(bias, features.expand(k, -1, -1), weight)
         if th.is_autocast_enabled(h.device.type):
             h = th.baddbmm(h, actions.expand(k, -1, -1), action_weight)

@@ -24,6 +24,7 @@ from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer
 from sb3_d4td3.common.dict_buffers import DictNStepPrioritizedReplayBuffer, DictNStepReplayBuffer
 from sb3_d4td3.common.losses import quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
 from sb3_d4td3.common.nested_dict import FlattenNestedDict, is_nested_dict
+from sb3_d4td3.common.precision import optimizer_step, swapped
 from sb3_d4td3.common.safe_io import atomic_save
 from sb3_d4td3.d4td3.checks import validate_arguments
 from sb3_d4td3.d4td3.critics import QuantileCriticEnsemble
@@ -258,6 +259,8 @@ class D4TD3(TD3):
         actor_losses, critic_losses, priorities_mean = [], [], []
         autocast = self.policy.autocast  # bf16: the forward passes in bfloat16, their outputs back to float32
         actor_target, critic_target = self.policy.target_networks()  # bf16: copies with bfloat16 weights
+        # bf16: the online networks train on bfloat16 shadows of their weights, updated by their Adam steps
+        actor_shadows, critic_shadows = self.policy.online_shadows()
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -278,7 +281,7 @@ class D4TD3(TD3):
                 next_quantiles = reduce_twin_quantiles(next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net)
                 # Y = R + (1 - done) * gamma^k * Z(s', a'), shape (batch, M)
                 target = data.rewards + (1 - data.dones) * discounts * next_quantiles
-            with autocast():
+            with autocast(), swapped(critic_shadows):
                 current = self.critic(data.observations, data.actions).float()  # (batch, n_critics, n_quantiles)
             if self.distributional:
                 # per sample: sum_k mean_ij rho_tau_i(Y_j - theta_ki)
@@ -289,9 +292,7 @@ class D4TD3(TD3):
             # importance-sampling weights w_i correct the prioritized sampling: L = mean_i w_i l_i
             critic_loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
             critic_losses.append(critic_loss.detach())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
+            optimizer_step(self.critic.optimizer, critic_loss, critic_shadows)
 
             if update_priorities is not None:
                 with th.no_grad():
@@ -303,14 +304,13 @@ class D4TD3(TD3):
 
             if self._n_updates % self.policy_delay == 0:
                 # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1); a new
-                # autocast region: the critic's bfloat16 weights are cast afresh after its optimizer step
-                with autocast():
+                # autocast region: the critics' bfloat16 weights are those after their optimizer step
+                with autocast(), swapped(actor_shadows), swapped(critic_shadows):
                     q_values = self.critic.q_values(data.observations, self.actor(data.observations), actor_members)
                 actor_loss = -q_values.float().min(dim=1).values.mean()
                 actor_losses.append(actor_loss.detach())
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward(inputs=self._actor_params)  # the critics get no gradient from this loss
-                self.actor.optimizer.step()
+                # the critics get no gradient from this loss
+                optimizer_step(self.actor.optimizer, actor_loss, actor_shadows, inputs=self._actor_params)
                 self._update_targets()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

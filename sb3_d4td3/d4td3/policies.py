@@ -17,8 +17,9 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
+from sb3_d4td3.common.bf16_adam import supports as shadow_step_supports
 from sb3_d4td3.common.nested_dict import flatten_dict_obs
-from sb3_d4td3.common.precision import Bfloat16Copy, autocast, check_precision
+from sb3_d4td3.common.precision import MATMUL_LAYERS, Bfloat16Copy, Bfloat16Shadows, autocast, check_precision
 from sb3_d4td3.d4td3.checks import check_critic_sizes
 from sb3_d4td3.d4td3.critics import BatchedLinear, QuantileCriticEnsemble
 
@@ -126,6 +127,10 @@ class D4TD3Policy(TD3Policy):
         data.update(n_quantiles=self.n_quantiles, precision=self.precision)
         return data
 
+    def _output_layers(self) -> tuple[str, str]:
+        """Name prefixes of the actor's and the critics' output layers (float32 under ``"bf16"``)."""
+        return f"mu.{len(self.actor.mu) - 2}.", f"layers.{len(self.critic.layers) - 1}."
+
     def target_networks(self) -> tuple[nn.Module, nn.Module]:
         """The target actor and critics for a no-grad forward pass under :meth:`autocast`: themselves in ``"fp32"``;
         in ``"bf16"``, :class:`~sb3_d4td3.common.precision.Bfloat16Copy` copies (output layers float32), refreshed by
@@ -134,8 +139,7 @@ class D4TD3Policy(TD3Policy):
             return self.actor_target, self.critic_target
         copies: tuple[Bfloat16Copy, Bfloat16Copy] | None = getattr(self, "_bf16_targets", None)
         if copies is None or not self._copies_current(*copies):
-            actor_out = f"mu.{len(self.actor_target.mu) - 2}."
-            critic_out = f"layers.{len(self.critic_target.layers) - 1}."
+            actor_out, critic_out = self._output_layers()
             copies = (Bfloat16Copy(self.actor_target, (actor_out,)), Bfloat16Copy(self.critic_target, (critic_out,)))
             self._bf16_targets = copies
         return copies[0].module, copies[1].module
@@ -146,6 +150,25 @@ class D4TD3Policy(TD3Policy):
         device = next(self.actor_target.parameters()).device
         return same and next(actor_copy.module.parameters()).device == device
 
+    def online_shadows(self) -> tuple[Bfloat16Shadows | None, Bfloat16Shadows | None]:
+        """The actor's and the critics' :class:`~sb3_d4td3.common.precision.Bfloat16Shadows` for their training
+        passes and optimizer steps in ``"bf16"`` (output layers float32); None for each in ``"fp32"`` or with an
+        optimizer other than Adam / AdamW, which then trains under plain autocast."""
+        if self.precision == "fp32":
+            return None, None
+        networks = ((self.actor, self.actor.optimizer), (self.critic, self.critic.optimizer))
+        # built again when a network, an optimizer or the device changed (the shadows hold the old ones: no id reuse)
+        key = (*(id(x) for pair in networks for x in pair), next(self.actor.parameters()).device)
+        shadows: tuple[Bfloat16Shadows | None, ...] | None = getattr(self, "_bf16_online", None)
+        if shadows is None or getattr(self, "_bf16_online_key", None) != key:
+            layers = (*MATMUL_LAYERS, BatchedLinear)
+            shadows = tuple(
+                Bfloat16Shadows(net, optimizer, (out,), layers) if shadow_step_supports(optimizer) else None
+                for (net, optimizer), out in zip(networks, self._output_layers(), strict=True)
+            )
+            self._bf16_online, self._bf16_online_key = shadows, key
+        return shadows[0], shadows[1]
+
     def refresh_target_copies(self) -> None:
         """Bring the ``"bf16"`` copies of :meth:`target_networks` up to the targets' weights (no-op in ``"fp32"``)."""
         for target_copy in getattr(self, "_bf16_targets", None) or ():
@@ -154,6 +177,9 @@ class D4TD3Policy(TD3Policy):
     def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
         result = super().load_state_dict(*args, **kwargs)
         self.refresh_target_copies()  # the targets may have changed
+        for shadows in getattr(self, "_bf16_online", None) or ():
+            if shadows is not None:
+                shadows.refresh()  # and the online networks
         return result
 
     def autocast(self) -> contextlib.AbstractContextManager:
