@@ -8,7 +8,9 @@ only the update itself is compared; "D4TD3 (paper)" adds the n-step (n=5) priori
 priority updates and beta annealing; "TD3-like" is D4TD3's code with the distributional critic off. TD3 and D4TD3
 update the actor every 2nd step (``policy_delay=2``) and each timed call runs an even number of gradient steps;
 TQC updates its actor (and entropy coefficient) every step. "bf16" columns are the same D4TD3 models with
-``precision="bf16"``. Algorithms are timed in interleaved rounds; each figure is the median over rounds.
+``precision="bf16"``; "bf16 autocast" is that model without its bfloat16 weight shadows (plain autocast, which casts
+every weight on every pass), to show what the shadows and their fused Adam step save. Algorithms are timed in
+interleaved rounds; each time is the median over rounds, each ratio the median of the rounds' ratios.
 
 GFLOP/s: the matmul FLOPs of one gradient step (counted by ``torch.utils.flop_counter``, forward and backward)
 over its time, beside a bare 256x512x512 matmul in fp32 and in bf16 timed in the same run.
@@ -34,15 +36,25 @@ from benchmarks.common import time_per_call, write_results
 from sb3_d4td3 import D4TD3
 
 OBS_DIM, ACT_DIM, BATCH = 339, 22, 256
-MODEL_NAMES = ["TD3", "TQC", "D4TD3", "D4TD3 (paper)", "TD3-like", "D4TD3 bf16", "D4TD3 (paper) bf16"]
-# result key -> column title
+MODEL_NAMES = [
+    "TD3",
+    "TQC",
+    "D4TD3",
+    "D4TD3 (paper)",
+    "TD3-like",
+    "D4TD3 bf16 autocast",
+    "D4TD3 bf16",
+    "D4TD3 (paper) bf16",
+]
+# result key -> (column title, numerator, denominator)
 RATIOS = {
-    "ratio_d4td3_td3": "D4TD3/TD3",
-    "ratio_d4td3_tqc": "D4TD3/TQC",
-    "ratio_d4td3_paper_td3": "D4TD3 (paper)/TD3",
-    "ratio_td3like_td3": "TD3-like/TD3",
-    "ratio_d4td3_bf16_td3": "D4TD3 bf16/TD3",
-    "ratio_d4td3_paper_bf16_td3": "D4TD3 (paper) bf16/TD3",
+    "ratio_d4td3_td3": ("D4TD3/TD3", "D4TD3", "TD3"),
+    "ratio_d4td3_tqc": ("D4TD3/TQC", "D4TD3", "TQC"),
+    "ratio_d4td3_paper_td3": ("D4TD3 (paper)/TD3", "D4TD3 (paper)", "TD3"),
+    "ratio_td3like_td3": ("TD3-like/TD3", "TD3-like", "TD3"),
+    "ratio_d4td3_bf16_autocast_td3": ("D4TD3 bf16 autocast/TD3", "D4TD3 bf16 autocast", "TD3"),
+    "ratio_d4td3_bf16_td3": ("D4TD3 bf16/TD3", "D4TD3 bf16", "TD3"),
+    "ratio_d4td3_paper_bf16_td3": ("D4TD3 (paper) bf16/TD3", "D4TD3 (paper) bf16", "TD3"),
 }
 
 
@@ -65,11 +77,14 @@ def make_models(net_arch: list[int], device: str) -> dict:
         policy_kwargs = {"net_arch": net_arch}
         return {"policy_kwargs": policy_kwargs, "buffer_size": 4096, "learning_starts": 0, "device": device, "seed": 0}
 
+    autocast_only = D4TD3("MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, precision="bf16", **common())
+    autocast_only.policy.online_shadows = lambda: (None, None)  # plain autocast: no bfloat16 weight shadows
     return {
         "TD3": TD3("MlpPolicy", DummyEnv(), replay_buffer_class=ReplayBuffer, **common()),
         "TQC": TQC("MlpPolicy", DummyEnv(), replay_buffer_class=ReplayBuffer, **common()),
         "D4TD3": D4TD3("MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, **common()),
         "D4TD3 (paper)": D4TD3("MlpPolicy", DummyEnv(), **common()),  # n-step 5, prioritized replay
+        "D4TD3 bf16 autocast": autocast_only,
         "D4TD3 bf16": D4TD3("MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, precision="bf16", **common()),
         "D4TD3 (paper) bf16": D4TD3("MlpPolicy", DummyEnv(), precision="bf16", **common()),
         # the same code path with the distributional critic off: TD3 on the batched critics
@@ -167,12 +182,11 @@ def main() -> None:
                 "gflop_per_gradient_step": {name: f / 1e9 for name, f in flops.items()},
                 "gflops": {name: flops[name] / (1e6 * ms[name]) for name in models},
                 "bare_matmul_gflops": peers,
-                "ratio_d4td3_td3": ms["D4TD3"] / ms["TD3"],
-                "ratio_d4td3_tqc": ms["D4TD3"] / ms["TQC"],
-                "ratio_d4td3_paper_td3": ms["D4TD3 (paper)"] / ms["TD3"],
-                "ratio_td3like_td3": ms["TD3-like"] / ms["TD3"],
-                "ratio_d4td3_bf16_td3": ms["D4TD3 bf16"] / ms["TD3"],
-                "ratio_d4td3_paper_bf16_td3": ms["D4TD3 (paper) bf16"] / ms["TD3"],
+                # each ratio: the median over rounds of the round's ratio (the two measured seconds apart)
+                **{
+                    key: statistics.median(a / b for a, b in zip(times[num], times[den], strict=True))
+                    for key, (_, num, den) in RATIOS.items()
+                },
             }
             results.append(entry)
             arch = "[" + ", ".join(map(str, net_arch)) + "]"
@@ -190,10 +204,12 @@ def main() -> None:
         "Same uniform ReplayBuffer for TD3, TQC and D4TD3; D4TD3 (paper) adds the 5-step prioritized buffer; bf16: "
         '`precision="bf16"`. '
         f"Each timed call runs {args.steps} consecutive gradient steps of one model (a training loop's steady state; "
-        f"the models take turns, {args.rounds} rounds, medians). Load average (1 min) before / after: {load[0]} / "
+        f"the models take turns, {args.rounds} rounds, medians; a ratio is the median of the rounds' ratios). "
+        "bf16 autocast: the same model without its bfloat16 weight shadows (plain autocast casts). "
+        "Load average (1 min) before / after: {load[0]} / "
         f"{load[1]}.\n\n"
         "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`.\n\n"
-        f"| net_arch | threads | {' | '.join(names)} | {' | '.join(RATIOS.values())} |\n"
+        f"| net_arch | threads | {' | '.join(names)} | {' | '.join(title for title, _, _ in RATIOS.values())} |\n"
         f"|---|---|{'---|' * (len(names) + len(RATIOS))}\n"
     )
     rates_table = (
