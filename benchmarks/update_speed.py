@@ -206,7 +206,7 @@ def main() -> None:
         f"Each timed call runs {args.steps} consecutive gradient steps of one model (a training loop's steady state; "
         f"the models take turns, {args.rounds} rounds, medians; a ratio is the median of the rounds' ratios). "
         "bf16 autocast: the same model without its bfloat16 weight shadows (plain autocast casts). "
-        "Load average (1 min) before / after: {load[0]} / "
+        f"Load average (1 min) before / after: {load[0]} / "
         f"{load[1]}.\n\n"
         "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`.\n\n"
         f"| net_arch | threads | {' | '.join(names)} | {' | '.join(title for title, _, _ in RATIOS.values())} |\n"
