@@ -33,7 +33,8 @@ JOINT_OBS = {
 
 
 def set_pose(env, body_obs: np.ndarray, pelvis_pos: np.ndarray, excitation: np.ndarray) -> None:
-    """The recorded pose on the env's model (knee translations on their couplings) and activations = excitations."""
+    """The recorded pose on the env's model (knee translations on the dynamics' own knee functions) and activations =
+    excitations."""
     import mujoco
 
     m, d = env.model, env.data
@@ -41,12 +42,21 @@ def set_pose(env, body_obs: np.ndarray, pelvis_pos: np.ndarray, excitation: np.n
     d.qpos[m.joint("pelvis_ty").qposadr[0]] = body_obs[0]
     for name, (col, sign) in JOINT_OBS.items():
         d.qpos[m.joint(name).qposadr[0]] = sign * body_obs[col]
-    for e in np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_JOINT):
-        q1, q2 = m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]]
-        d.qpos[q1] = m.qpos0[q1] + np.polyval(m.eq_data[e, 4::-1], d.qpos[q2] - m.qpos0[q2])
     d.qvel[:] = 0.0
-    d.act[m.actuator_actadr[: m.nu]] = excitation
+    sim = getattr(env, "sim", None)  # "osim" dynamics: the original's knee splines, Thelen activations, contact
+    if sim is not None:
+        sim.knee.place(m, d)
+    else:  # "mujoco" dynamics: the model's own coupling polynomials
+        for e in np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_JOINT):
+            q1, q2 = m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]]
+            d.qpos[q1] = m.qpos0[q1] + np.polyval(m.eq_data[e, 4::-1], d.qpos[q2] - m.qpos0[q2])
+    if sim is not None:
+        sim.muscles.a[:] = excitation  # what the renderer colours the muscles by
+    else:
+        d.act[m.actuator_actadr[: m.nu]] = excitation
     mujoco.mj_forward(m, d)
+    if sim is not None:
+        sim.contact.apply(d)  # the feet's Hunt-Crossley forces at this pose (at rest: the elastic part), for the arrows
 
 
 def frames(ref, width: int, height: int, steps, contact_forces: bool = False):
