@@ -67,13 +67,17 @@ def time_per_call(
     return sorted(runs)[len(runs) // 2]
 
 
-def write_results(name: str, data: dict, table: str) -> None:
-    """Write ``results/<name>.json`` (data plus machine) and ``results/<name>.md`` (table plus machine)."""
+def write_results(name: str, data: dict, table: str, label: str = "Machine") -> None:
+    """Write ``results/<name>.json`` (data plus machine) and ``results/<name>.md`` (table plus machine).
+
+    :param label: what the footer's machine is: ``"Machine"`` for a measurement made now, ``"Report written on"``
+        for a report of runs made earlier (which states their own machine; the JSON's ``machine`` is the writer's)
+    """
     RESULTS.mkdir(parents=True, exist_ok=True)
     info = machine_info()
     (RESULTS / f"{name}.json").write_text(json.dumps({"machine": info, **data}, indent=2) + "\n")
     versions = ", ".join(f"{k} {v}" for k, v in info["versions"].items() if v)
-    footer = f"\n\nMachine: {info['cpu']}, {info['cores']} cores" + (f", GPU {info['gpu']}" if info["gpu"] else "")
+    footer = f"\n\n{label}: {info['cpu']}, {info['cores']} cores" + (f", GPU {info['gpu']}" if info["gpu"] else "")
     footer += f"; Python {info['python']}; {versions}; {info['date']}.\n"
     (RESULTS / f"{name}.md").write_text(table.rstrip() + footer)
     print(table)

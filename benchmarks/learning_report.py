@@ -17,6 +17,8 @@ import numpy as np
 from benchmarks.common import RESULTS, write_results
 from benchmarks.learning_config import SUITES, run_dir
 
+#: the footer of a report: the machine that wrote it, beside the runs' own (``_runs_machine``)
+REPORT_LABEL = "Report written on"
 # the paper's claim (its title and abstract: the combination learns best); its Table 2 figures are not in
 # ../shared/reference, so only the ordering is compared
 PAPER_ORDER = "d4td3 first, ahead of d4pg and td3 (after about 1e6 updates)"
@@ -48,10 +50,32 @@ def load(suite: str) -> tuple[list[dict], list[str]]:
     return done, pending
 
 
-def _footer(pending: list[str]) -> str:
-    """The runs not finished yet, and how the runs shared the machine."""
+def _footer(pending: list[str], results: list[dict]) -> str:
+    """The runs not finished yet, how the runs shared the machine, and the machine and versions they ran on."""
     text = "\nNot finished yet: " + "; ".join(pending) + ".\n" if pending else ""
-    return text + "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    text += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    return text + _runs_machine(results)
+
+
+def _runs_machine(results: list[dict]) -> str:
+    """The machine, package versions and dates of the runs themselves (from each result's ``machine``), not of the
+    report: a report regenerated later on a newer install must not restate its runs' versions."""
+    machines = [r["machine"] for r in results if r.get("machine")]
+    if not machines:
+        return ""
+
+    def values(get) -> str:
+        return " / ".join(sorted({str(get(m)) for m in machines}))
+
+    versions = "; ".join(
+        f"{name} {values(lambda m, name=name: m.get('versions', {}).get(name, '?'))}"
+        for name in ("torch", "stable_baselines3", "mujoco", "sb3-d4td3")
+    )
+    dates = sorted(m.get("date", "?") for m in machines)
+    return (
+        f"\nRuns made on: {values(lambda m: m.get('cpu'))}, {values(lambda m: m.get('cores'))} cores; {versions}; "
+        f"{dates[0]} to {dates[-1]}.\n"
+    )
 
 
 def mujoco_report(results: list[dict], pending: list[str]) -> dict:
@@ -104,8 +128,8 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
         "| env | algorithm | seeds | final return | mean over evaluations | wall-clock min/run |\n"
         "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
-    table += _footer(pending)
-    write_results("learning_mujoco", {"summary": summary, "pending": pending, "runs": results}, table)
+    table += _footer(pending, results)
+    write_results("learning_mujoco", {"summary": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL)
     return summary
 
 
@@ -148,7 +172,7 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
-    table += _footer(pending)
+    table += _footer(pending, results)
     with tempfile.TemporaryDirectory() as staged:  # the finished runs only (a run in progress would cut the band)
         for r in results:
             (Path(staged) / r["algo"]).mkdir(exist_ok=True)
@@ -156,7 +180,9 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
             (Path(staged) / r["algo"] / run.name).symlink_to(run.resolve(), target_is_directory=True)
         plot_learning_curves(staged, env_id, list(per_algo), RESULTS / f"learning_{suite}.png", "updates", "reward", 1)
     summary = {a: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()} for a, r in per_algo.items()}
-    write_results(f"learning_{suite}", {"experiment2": summary, "pending": pending, "runs": results}, table)
+    write_results(
+        f"learning_{suite}", {"experiment2": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL
+    )
     return summary
 
 
@@ -203,15 +229,6 @@ def _row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dict]:
     return row, summary
 
 
-def _machine(results: list[dict]) -> str:
-    machine = results[0].get("machine") or {}
-    return (
-        f"\nMachine: {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores; {machine.get('date', '')}.\n"
-        if machine
-        else ""
-    )
-
-
 def ablation_report(results: list[dict], pending: list[str]) -> dict:
     """Final and mean evaluation of each variant; the mujoco suite's full d4td3 and d4pg (if finished) as references."""
     spec = SUITES["ablation"]
@@ -236,8 +253,8 @@ def ablation_report(results: list[dict], pending: list[str]) -> dict:
         "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run |\n"
         "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
-    table += _machine(results) + _footer(pending)
-    write_results("learning_ablation", {"summary": summary, "pending": pending, "runs": results}, table)
+    table += _footer(pending, results)
+    write_results("learning_ablation", {"summary": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL)
     return summary
 
 
@@ -248,8 +265,8 @@ def _write_table(
     the machine and the runs not finished."""
     aligns = "|".join("---" if c in ("run", "per seed: reward / steps") else "---:" for c in columns)
     table = heading + f"| {' | '.join(columns)} |\n|{aligns}|\n" + "\n".join(rows) + "\n\n" + tail
-    table += _machine(results) + _footer(pending)
-    write_results(name, {"summary": summary, "pending": pending, "runs": results}, table)
+    table += _footer(pending, results)
+    write_results(name, {"summary": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL)
 
 
 def bf16_report(results: list[dict], pending: list[str]) -> dict:
