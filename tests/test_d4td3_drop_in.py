@@ -155,3 +155,14 @@ def test_tensorboard_runs_are_named_after_the_algorithm(tmp_path):
         model.learn(60)
         model.learn(60, reset_num_timesteps=False)  # continues the same run
     assert sorted(os.listdir(tmp_path)) == ["D4PG_1", "D4TD3_1"]
+
+
+def test_load_with_an_env_id_fails_as_sb3_fails(tmp_path):
+    """SB3's ``load`` takes an env, not an id; the error must be SB3's own ValueError, not an AttributeError of ours."""
+    errors = []
+    for algo in (TD3, D4TD3):
+        algo("MlpPolicy", "Pendulum-v1", buffer_size=100).save(tmp_path / f"{algo.__name__}.zip")
+        with pytest.raises(ValueError) as error:
+            algo.load(tmp_path / f"{algo.__name__}.zip", env="Pendulum-v1")
+        errors.append(str(error.value))
+    assert errors[0] == errors[1]

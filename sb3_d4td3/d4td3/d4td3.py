@@ -241,7 +241,8 @@ class D4TD3(TD3):
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         """SB3's wrapping; before it, an env with a nested ``Dict`` observation space gets ``FlattenNestedDict``."""
-        if not isinstance(env, VecEnv) and is_nested_dict(env.observation_space):
+        # getattr: what is not an env (say, an id passed to ``load``) gets SB3's own ValueError below
+        if not isinstance(env, VecEnv) and is_nested_dict(getattr(env, "observation_space", None)):
             if verbose >= 1:
                 print("Wrapping the env in a FlattenNestedDict (SB3 does not support nested Dict spaces).")
             env = FlattenNestedDict(env)
