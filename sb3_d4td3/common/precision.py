@@ -80,8 +80,10 @@ class Bfloat16Shadows:
     gradients stay on the copies in bfloat16, and :meth:`step` runs the optimizer's Adam update of the float32
     masters from them and writes the new copies, in one pass (:mod:`sb3_d4td3.common.bf16_adam`). The numbers are
     autocast's (the same roundings of weights and gradients), without the casts. Only parameters of ``layers`` that
-    the optimizer trains are shadowed; the others (names in ``keep_float32``, normalisation layers, a features
-    extractor shared with another network) get float32 gradients and the optimizer's own step, as before.
+    the optimizer trains are shadowed; the others (names in ``keep_float32``, normalisation layers) keep float32
+    gradients, and :meth:`step` takes the same Adam step of them (the whole network in one call, without torch's
+    per-step overhead; parameters the optimizer does not train, such as a features extractor shared with another
+    network, are left alone).
 
     :param module: the float32 network
     :param optimizer: its optimizer, Adam or AdamW (:func:`~sb3_d4td3.common.bf16_adam.supports`)
