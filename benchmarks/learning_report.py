@@ -163,13 +163,16 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         + format_table(per_algo, env_id, len(first["final_episodes"]["rewards"]), first["final_episodes"]["max_steps"], 0)
     )
     table += "\nPer run (seed): its mean over the 50 episodes; across seeds: mean ± std of those run means.\n\n"
-    table += "| algorithm | run means | across seeds | median episode | lowest episode | wall-clock min/run |\n"
-    table += "|---|---|---:|---:|---:|---:|\n"
+    # CPU minutes beside the wall-clock: a run paused (or sharing its core) for a while costs wall time, not CPU
+    table += "| algorithm | run means | across seeds | median episode | lowest episode | wall-clock min/run | CPU min/run |\n"
+    table += "|---|---|---:|---:|---:|---:|---:|\n"
     for algo, r in per_algo.items():
         means = r["rewards"].mean(axis=1)
         per_seed = ", ".join(f"{seed}: {m:.2f}" for seed, m in zip(r["runs"], means, strict=True))
+        cpu = [run["cpu_s"] for run in results if run["algo"] == algo and "cpu_s" in run]
         table += f"| {algo} | {per_seed} | {means.mean():.2f} ± {means.std():.2f} | {np.median(r['rewards']):.2f} "
-        table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} |\n"
+        cpu_cell = f"{np.mean(cpu) / 60:.0f}" if cpu else "-"
+        table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} | {cpu_cell} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
     table += _footer(pending, results)

@@ -73,12 +73,17 @@ def test_mujoco_table_final_and_mean_over_evaluations(folders):
 def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     env = "L2MWalkAround-v0"
     machine = {"cpu": "x", "cores": 2, "date": "2026-01-02 03:04:05 UTC", "versions": {"torch": "1.0", "mujoco": "0.9"}}
-    fields = {"n_timesteps": learning_config.SUITES[suite].n_timesteps, "n_updates": 100_000, "machine": machine}
+    fields = {
+        "n_timesteps": learning_config.SUITES[suite].n_timesteps,
+        "n_updates": 100_000,
+        "machine": machine,
+        "cpu_s": 300.0,
+    }
     episodes = {"rewards": [4.0, 6.0], "steps": [500, 700], "max_steps": 2500}
     _finish(suite, "d4td3", env, 0, final_episodes=episodes, **fields)
     learning_report.main()
     table = (folders[1] / f"learning_{suite}.md").read_text()
-    assert "| d4td3 | seed 0: 5.00 | 5.00 ± 0.00 | 5.00 | 4.00 | 10 |" in table
+    assert "| d4td3 | seed 0: 5.00 | 5.00 ± 0.00 | 5.00 | 4.00 | 10 | 5 |" in table
     assert "| d4td3 | 1 | 2 | 5.00 | 1.00 | 600.0 | 100.0 |" in table  # Experiment 2: steps mean 600
     assert (suite == "l2m2d") == ("model='2D'" in table) and f"`learning_{suite}.png`" in table
     # the runs' own machine and versions, not the writer's (a report regenerated later must not restate them)
