@@ -11,6 +11,7 @@ import copy
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.envs import FakeImageEnv
 
 from sb3_d4td3 import D4PG, D4TD3
 from sb3_d4td3.common import bf16_adam, native
@@ -57,13 +58,14 @@ def test_adam_step_from_bf16_gradients_is_torch_adam(use_kernel, optimizer_class
         assert th.equal(shadow.detach(), params["shadowed"].detach().to(th.bfloat16))
 
 
-def _pair(algo, monkeypatch) -> tuple:
+def _pair(algo, monkeypatch, policy: str = "MlpPolicy", env_fn=lambda: "Pendulum-v1", **extra) -> tuple:
     """One bf16 model trained on shadows and its copy under plain autocast: same weights, buffer and optimizers."""
     monkeypatch.setattr(bf16_adam, "_NATIVE", [None])  # the PyTorch update: torch's single-tensor Adam, exactly
-    kwargs = {**SMALL, "policy_kwargs": {"net_arch": [32, 32], "optimizer_kwargs": {"foreach": False}}}
-    shadowed = algo("MlpPolicy", "Pendulum-v1", precision="bf16", **kwargs)
+    net = {"net_arch": [32, 32], "optimizer_kwargs": {"foreach": False}, **extra.pop("policy_kwargs", {})}
+    kwargs = {**SMALL, "policy_kwargs": net, **extra}
+    shadowed = algo(policy, env_fn(), precision="bf16", **kwargs)
     shadowed.learn(60)  # fills the buffer and trains
-    plain = algo("MlpPolicy", "Pendulum-v1", precision="bf16", **kwargs)
+    plain = algo(policy, env_fn(), precision="bf16", **kwargs)
     plain.learn(1)
     plain.replay_buffer = copy.deepcopy(shadowed.replay_buffer)
     plain.policy.load_state_dict(shadowed.policy.state_dict())
@@ -75,11 +77,7 @@ def _pair(algo, monkeypatch) -> tuple:
     return shadowed, plain
 
 
-@pytest.mark.parametrize("algo", [D4TD3, D4PG])
-def test_training_on_shadows_gives_autocasts_weights_bit_for_bit(algo, monkeypatch):
-    shadowed, plain = _pair(algo, monkeypatch)
-    actor_shadows, critic_shadows = shadowed.policy.online_shadows()
-    assert actor_shadows is not None and critic_shadows is not None
+def _train_both_and_compare(shadowed, plain) -> None:
     before = [p.detach().clone() for p in shadowed.policy.parameters()]
     for model in (shadowed, plain):
         np.random.seed(1)
@@ -88,6 +86,29 @@ def test_training_on_shadows_gives_autocasts_weights_bit_for_bit(algo, monkeypat
     for (name, a), b in zip(shadowed.policy.state_dict().items(), plain.policy.state_dict().values(), strict=True):
         assert th.equal(a, b), name
     assert all(not th.equal(a, b) for a, b in zip(before, shadowed.policy.parameters(), strict=True))  # all trained
+
+
+@pytest.mark.parametrize("algo", [D4TD3, D4PG])
+def test_training_on_shadows_gives_autocasts_weights_bit_for_bit(algo, monkeypatch):
+    shadowed, plain = _pair(algo, monkeypatch)
+    actor_shadows, critic_shadows = shadowed.policy.online_shadows()
+    assert actor_shadows is not None and critic_shadows is not None
+    _train_both_and_compare(shadowed, plain)
+
+
+def test_a_features_extractor_shared_with_the_actor_trains_as_under_autocast(monkeypatch):
+    """The critics' optimizer lists the shared CNN too, but its gradient comes from the actor's loss: one shadow per
+    weight (the actor's), or the critics' shadows, swapped in last, hide it from the actor and it never trains."""
+
+    def env():
+        return FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=False)
+
+    policy_kwargs = {"share_features_extractor": True, "net_arch": [16]}
+    shadowed, plain = _pair(D4TD3, monkeypatch, "CnnPolicy", env, policy_kwargs=policy_kwargs, buffer_size=200)
+    actor_shadows, critic_shadows = shadowed.policy.online_shadows()
+    extractor = {id(p) for p in shadowed.actor.features_extractor.parameters()}
+    assert extractor <= {id(m) for m in actor_shadows.masters} and not extractor & {id(m) for m in critic_shadows.masters}
+    _train_both_and_compare(shadowed, plain)
 
 
 def test_shadows_cover_the_hidden_layers_and_follow_loads(tmp_path):

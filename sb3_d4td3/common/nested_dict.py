@@ -17,7 +17,7 @@ from gymnasium import spaces
 SEPARATOR = "/"
 
 
-def is_nested_dict(space: spaces.Space) -> bool:
+def is_nested_dict(space: spaces.Space | None) -> bool:
     """Whether ``space`` is a ``Dict`` space with a ``Dict`` inside (or a scalar ``Box`` leaf, which SB3 cannot use)."""
     return isinstance(space, spaces.Dict) and any(
         isinstance(sub, spaces.Dict) or (isinstance(sub, spaces.Box) and sub.shape == ()) for sub in space.spaces.values()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
 import torch as th
@@ -89,6 +89,8 @@ class Bfloat16Shadows:
     :param optimizer: its optimizer, Adam or AdamW (:func:`~sb3_d4td3.common.bf16_adam.supports`)
     :param keep_float32: name prefixes of parameters left in float32 (the output layers, e.g. ``"mu.4."``)
     :param layers: the layer types whose parameters are shadowed (:data:`MATMUL_LAYERS` and the like)
+    :param shadowed_elsewhere: parameters another network's shadows hold (a features extractor shared with the actor):
+        one shadow per parameter, or the network swapped in last would hide the other's
     """
 
     def __init__(
@@ -97,11 +99,13 @@ class Bfloat16Shadows:
         optimizer: th.optim.Optimizer,
         keep_float32: tuple[str, ...] = (),
         layers: tuple[type[nn.Module], ...] = MATMUL_LAYERS,
+        shadowed_elsewhere: Iterable[th.Tensor] = (),
     ) -> None:
         if not supports(optimizer):
             raise ValueError(f"optimizer must be Adam or AdamW without amsgrad or capturable, got {optimizer!r}")
         self.module, self.optimizer = module, optimizer
         trained = {id(param) for group in optimizer.param_groups for param in group["params"]}
+        trained -= {id(param) for param in shadowed_elsewhere}
         self._slots: list[tuple[nn.Module, str, nn.Parameter, th.Tensor]] = []  # (layer, name, master, shadow)
         for layer_name, layer in module.named_modules():
             if not isinstance(layer, layers):

@@ -152,8 +152,8 @@ class D4TD3Policy(TD3Policy):
 
     def online_shadows(self) -> tuple[Bfloat16Shadows | None, Bfloat16Shadows | None]:
         """The actor's and the critics' :class:`~sb3_d4td3.common.precision.Bfloat16Shadows` for their training
-        passes and optimizer steps in ``"bf16"`` (output layers float32); None for each in ``"fp32"`` or with an
-        optimizer other than Adam / AdamW, which then trains under plain autocast."""
+        passes and optimizer steps in ``"bf16"`` (output layers float32); None for both in ``"fp32"`` or with an
+        optimizer other than Adam / AdamW, which then train under plain autocast."""
         if self.precision == "fp32":
             return None, None
         networks = ((self.actor, self.actor.optimizer), (self.critic, self.critic.optimizer))
@@ -162,10 +162,18 @@ class D4TD3Policy(TD3Policy):
         shadows: tuple[Bfloat16Shadows | None, ...] | None = getattr(self, "_bf16_online", None)
         if shadows is None or getattr(self, "_bf16_online_key", None) != key:
             layers = (*MATMUL_LAYERS, BatchedLinear)
-            shadows = tuple(
-                Bfloat16Shadows(net, optimizer, (out,), layers) if shadow_step_supports(optimizer) else None
-                for (net, optimizer), out in zip(networks, self._output_layers(), strict=True)
-            )
+            actor_out, critic_out = self._output_layers()
+            # both or neither (one optimizer class for both): a network on plain autocast must see its own weights
+            actor: Bfloat16Shadows | None
+            critic: Bfloat16Shadows | None
+            if all(shadow_step_supports(optimizer) for _, optimizer in networks):
+                actor = Bfloat16Shadows(self.actor, self.actor.optimizer, (actor_out,), layers)
+                # a features extractor shared with the actor trains with the actor (the critics' passes do not
+                # differentiate it): its shadows are the actor's
+                critic = Bfloat16Shadows(self.critic, self.critic.optimizer, (critic_out,), layers, actor.masters)
+            else:
+                actor = critic = None
+            shadows = (actor, critic)
             self._bf16_online, self._bf16_online_key = shadows, key
         return shadows[0], shadows[1]
 
