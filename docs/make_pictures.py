@@ -8,6 +8,10 @@ by the recorded excitations (``action``), rendered with the env's own ``rgb_arra
 arrow at the pelvis; blue inactive, red fully active muscles). The still is a larger frame at step 169
 (``--still-step``: a push-off, the most active muscles), with the ground reaction forces drawn. Needs an OpenGL
 backend (``MUJOCO_GL=egl`` or ``osmesa`` headless) and Pillow.
+
+``--policy MODEL.zip`` also writes ``docs/images/learned_walk.gif``: that agent's deterministic episode from reset
+seed ``--policy-seed`` on the same planar walker (the learning comparison's Experiment 2 plays seeds 0-49), from
+the env itself, not from a recording.
 """
 
 from __future__ import annotations
@@ -86,6 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--fps", type=int, default=10)
     p.add_argument("--speed", type=float, default=0.8, help="playback speed (1 = real time)")
     p.add_argument("--size", type=int, nargs=2, default=(320, 240), metavar=("W", "H"))
+    p.add_argument("--policy", type=Path, default=None, help="a saved agent: also write learned_walk.gif")
+    p.add_argument("--algo", default="d4td3", help="its RL Zoo algorithm name")
+    p.add_argument("--policy-seed", type=int, default=2, help="reset seed of its episode")
     args = p.parse_args(argv)
     ref = dict(np.load(args.reference))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -94,18 +101,52 @@ def main(argv: list[str] | None = None) -> None:
     every = max(1, round(args.speed * 100 / args.fps))  # env steps per GIF frame
     steps = range(0, min(args.gif_steps, len(ref["action"])), every)
     images = [Image.fromarray(f) for f in frames(ref, *args.size, steps)]
-    # one shared palette, from a mosaic of frames (keeps the rarer reds): smaller, no per-frame colour flicker
+    save_gif(images, args.out / "walk.gif", args.fps)
+    written = ["walker.png", "walk.gif"]
+    if args.policy is not None:
+        policy = policy_frames(args.policy, args.algo, args.policy_seed, *args.size, args.gif_steps, every)
+        save_gif([Image.fromarray(f) for f in policy], args.out / "learned_walk.gif", args.fps)
+        written.append("learned_walk.gif")
+    for name in written:
+        print(f"wrote {args.out / name} ({(args.out / name).stat().st_size / 1024:.0f} KB)")
+
+
+def policy_frames(path: Path, algo: str, seed: int, width: int, height: int, steps: int, every: int):
+    """Every ``every``-th frame of a saved agent's first ``steps`` steps (deterministic actions, reset ``seed``)."""
+    import gymnasium as gym
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_d4td3.zoo import register_all
+
+    register_all()
+    model = ALGOS[algo].load(str(path), device="cpu", custom_objects={"learning_rate": 0.0, "lr_schedule": lambda _: 0.0})
+    env = gym.make("L2MWalkAround-v0", model="2D", render_mode="rgb_array", width=width, height=height, max_episode_steps=2500)
+    obs, _ = env.reset(seed=seed)
+    try:
+        for t in range(steps):
+            if t % every == 0:
+                yield env.render()
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                return
+    finally:
+        env.close()
+
+
+def save_gif(images: list, path: Path, fps: int) -> None:
+    """A looping GIF with one shared palette, from a mosaic of frames (keeps the rarer reds): smaller, no per-frame
+    colour flicker."""
+    from PIL import Image
+
+    width, height = images[0].size
     sample = images[:: max(1, len(images) // 8)]
-    mosaic = Image.new("RGB", (args.size[0], args.size[1] * len(sample)))
+    mosaic = Image.new("RGB", (width, height * len(sample)))
     for i, im in enumerate(sample):
-        mosaic.paste(im, (0, args.size[1] * i))
+        mosaic.paste(im, (0, height * i))
     palette = mosaic.quantize(colors=40, method=Image.Quantize.MEDIANCUT)
     gif = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
-    gif[0].save(
-        args.out / "walk.gif", save_all=True, append_images=gif[1:], duration=round(1000 / args.fps), loop=0, optimize=True
-    )
-    for name in ("walker.png", "walk.gif"):
-        print(f"wrote {args.out / name} ({(args.out / name).stat().st_size / 1024:.0f} KB)")
+    gif[0].save(path, save_all=True, append_images=gif[1:], duration=round(1000 / fps), loop=0, optimize=True)
 
 
 if __name__ == "__main__":
