@@ -50,13 +50,11 @@ def set_pose(env, body_obs: np.ndarray, pelvis_pos: np.ndarray, excitation: np.n
     sim = getattr(env, "sim", None)  # "osim" dynamics: the original's knee splines, Thelen activations, contact
     if sim is not None:
         sim.knee.place(m, d)
-    else:  # "mujoco" dynamics: the model's own coupling polynomials
+        sim.muscles.a[:] = excitation  # what the renderer colours the muscles by
+    else:  # "mujoco" dynamics: the model's own coupling polynomials and muscle activations
         for e in np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_JOINT):
             q1, q2 = m.jnt_qposadr[m.eq_obj1id[e]], m.jnt_qposadr[m.eq_obj2id[e]]
             d.qpos[q1] = m.qpos0[q1] + np.polyval(m.eq_data[e, 4::-1], d.qpos[q2] - m.qpos0[q2])
-    if sim is not None:
-        sim.muscles.a[:] = excitation  # what the renderer colours the muscles by
-    else:
         d.act[m.actuator_actadr[: m.nu]] = excitation
     mujoco.mj_forward(m, d)
     if sim is not None:
