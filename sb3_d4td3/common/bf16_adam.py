@@ -86,7 +86,9 @@ def adam_step(optimizer: th.optim.Optimizer, params: Sequence[tuple[th.Tensor, t
         grad_dtype = th.float32 if shadow is None else th.bfloat16
         on_cpu = param.device.type == "cpu" and param.dtype == th.float32 and grad.dtype == grad_dtype
         if kernels is not None and on_cpu and all(t.is_contiguous() for t in tensors):
-            kernels[shadow is None](*(t.data_ptr() for t in tensors), param.numel(), *hyper)
+            bf16_kernel, f32_kernel = kernels
+            kernel = f32_kernel if shadow is None else bf16_kernel
+            kernel(*(t.data_ptr() for t in tensors), param.numel(), *hyper)
         else:
             with th.no_grad():
                 torch_adam_step(param, grad, state["exp_avg"], state["exp_avg_sq"], shadow, *hyper)
