@@ -57,6 +57,7 @@ KERNELS = [
     Extension("sb3_d4td3.envs.l2m._osim_kernel", sources=["sb3_d4td3/envs/l2m/csrc/osim_kernel.c"], optional=True),
     Extension("sb3_d4td3.common._quantile_huber", sources=["sb3_d4td3/common/csrc/quantile_huber.c"], optional=True),
     Extension("sb3_d4td3.common._adam_bf16", sources=["sb3_d4td3/common/csrc/adam_bf16.c"], optional=True),
+    Extension("sb3_d4td3.common._soft_update", sources=["sb3_d4td3/common/csrc/soft_update.c"], optional=True),
 ]
 
 setup(cmdclass={"build_py": BuildPyWithPth, "build_ext": BuildCtypesExt}, ext_modules=KERNELS)

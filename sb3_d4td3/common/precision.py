@@ -50,21 +50,28 @@ class Bfloat16Copy:
 
     :param source: the float32 network (not modified)
     :param keep_float32: name prefixes of the parameters that stay float32 (e.g. ``"mu.4."``)
+    :param memo: ``copy.deepcopy``'s memo, shared by the copies of networks that share layers (a features
+        extractor): they then share the copy too, so that what a soft update writes into it is current in both
     """
 
-    def __init__(self, source: th.nn.Module, keep_float32: tuple[str, ...] = ()) -> None:
+    def __init__(self, source: th.nn.Module, keep_float32: tuple[str, ...] = (), memo: dict | None = None) -> None:
         self.source = source
-        self.module = copy.deepcopy(source).requires_grad_(False)
+        self.module = copy.deepcopy(source, memo).requires_grad_(False)
         for name, param in self.module.named_parameters():
             if param.is_floating_point() and not name.startswith(keep_float32):
                 param.data = param.data.to(th.bfloat16)
-        sources: list[th.Tensor] = [*source.parameters(), *source.buffers()]
-        self._pairs = list(zip(sources, [*self.module.parameters(), *self.module.buffers()], strict=True))
+        #: the copy's parameters, in the order of ``source.parameters()`` (what a soft update writes in its pass)
+        self.parameters: list[th.Tensor] = list(self.module.parameters())
+        self._buffers = list(zip(source.buffers(), self.module.buffers(), strict=True))
+        self._params = list(zip(source.parameters(), self.parameters, strict=True))
 
     @th.no_grad()
-    def refresh(self) -> None:
-        """Copy (and round) the source's current parameters and buffers into the copy."""
-        for src, dst in self._pairs:
+    def refresh(self, buffers_only: bool = False) -> None:
+        """Copy (and round) the source's current parameters and buffers into the copy.
+
+        :param buffers_only: only the buffers (the parameters are current: a soft update just wrote them)
+        """
+        for src, dst in self._buffers if buffers_only else self._params + self._buffers:
             dst.copy_(src)
 
 

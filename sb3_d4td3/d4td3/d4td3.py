@@ -26,6 +26,7 @@ from sb3_d4td3.common.losses import quantile_huber_loss, quantile_midpoints, red
 from sb3_d4td3.common.nested_dict import FlattenNestedDict, is_nested_dict
 from sb3_d4td3.common.precision import optimizer_step, swapped
 from sb3_d4td3.common.safe_io import atomic_save
+from sb3_d4td3.common.soft_update import soft_update
 from sb3_d4td3.d4td3.checks import validate_arguments
 from sb3_d4td3.d4td3.critics import QuantileCriticEnsemble
 from sb3_d4td3.d4td3.policies import CnnPolicy, D4TD3Policy, MlpPolicy, MultiInputPolicy
@@ -325,12 +326,14 @@ class D4TD3(TD3):
             self.logger.record("train/beta", float(beta))
 
     def _update_targets(self) -> None:
-        """theta' <- tau theta + (1 - tau) theta' for actor and critics; batch-norm statistics copied."""
-        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-        polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        """theta' <- tau theta + (1 - tau) theta' for actor and critics (SB3's ``polyak_update``, bit for bit; in
+        ``"bf16"`` each target's bfloat16 copy written in the same pass); batch-norm statistics copied."""
+        actor_copies, critic_copies = self.policy.target_copy_parameters()
+        soft_update(self.critic.parameters(), self.critic_target.parameters(), self.tau, critic_copies)
+        soft_update(self.actor.parameters(), self.actor_target.parameters(), self.tau, actor_copies)
         polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
         polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
-        self.policy.refresh_target_copies()
+        self.policy.refresh_target_copies(buffers_only=True)
 
     def learn(
         self: SelfD4TD3,

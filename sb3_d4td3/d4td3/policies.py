@@ -140,7 +140,11 @@ class D4TD3Policy(TD3Policy):
         copies: tuple[Bfloat16Copy, Bfloat16Copy] | None = getattr(self, "_bf16_targets", None)
         if copies is None or not self._copies_current(*copies):
             actor_out, critic_out = self._output_layers()
-            copies = (Bfloat16Copy(self.actor_target, (actor_out,)), Bfloat16Copy(self.critic_target, (critic_out,)))
+            memo: dict = {}  # one copy of a features extractor the targets share
+            copies = (
+                Bfloat16Copy(self.actor_target, (actor_out,), memo),
+                Bfloat16Copy(self.critic_target, (critic_out,), memo),
+            )
             self._bf16_targets = copies
         return copies[0].module, copies[1].module
 
@@ -177,10 +181,22 @@ class D4TD3Policy(TD3Policy):
             self._bf16_online, self._bf16_online_key = shadows, key
         return shadows[0], shadows[1]
 
-    def refresh_target_copies(self) -> None:
-        """Bring the ``"bf16"`` copies of :meth:`target_networks` up to the targets' weights (no-op in ``"fp32"``)."""
+    def target_copy_parameters(self) -> tuple[list[th.Tensor] | None, list[th.Tensor] | None]:
+        """The parameters of the ``"bf16"`` copies of :meth:`target_networks`, in the order of ``actor_target`` and
+        ``critic_target``'s, for a soft update to write in its pass; (None, None) where there are no current copies
+        (``"fp32"``, or before the next :meth:`target_networks` builds them from the targets)."""
+        copies: tuple[Bfloat16Copy, Bfloat16Copy] | None = getattr(self, "_bf16_targets", None)
+        if self.precision == "fp32" or copies is None or not self._copies_current(*copies):
+            return None, None
+        return copies[0].parameters, copies[1].parameters
+
+    def refresh_target_copies(self, buffers_only: bool = False) -> None:
+        """Bring the ``"bf16"`` copies of :meth:`target_networks` up to the targets' weights (no-op in ``"fp32"``).
+
+        :param buffers_only: only their buffers (a soft update wrote the parameters, :meth:`target_copy_parameters`)
+        """
         for target_copy in getattr(self, "_bf16_targets", None) or ():
-            target_copy.refresh()
+            target_copy.refresh(buffers_only)
 
     def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
         result = super().load_state_dict(*args, **kwargs)
