@@ -148,6 +148,7 @@ def main() -> None:
     parser.add_argument(
         "--clock", choices=("wall", "cpu"), default="wall", help="wall time, or process CPU time (for a busy machine)"
     )
+    parser.add_argument("--note", default="", help="said after the load average (e.g. what was paused meanwhile)")
     args = parser.parse_args()
     assert args.steps % 2 == 0, "--steps must be even (policy_delay=2)"
     archs = [[int(n) for n in arch.split(",")] for arch in args.archs.split(";")]
@@ -207,7 +208,7 @@ def main() -> None:
         f"the models take turns, {args.rounds} rounds, medians; a ratio is the median of the rounds' ratios). "
         "bf16 autocast: the same model without its bfloat16 weight shadows (plain autocast casts). "
         f"Load average (1 min) before / after: {load[0]} / "
-        f"{load[1]}.\n\n"
+        f"{load[1]}{f' ({args.note})' if args.note else ''}.\n\n"
         "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`.\n\n"
         f"| net_arch | threads | {' | '.join(names)} | {' | '.join(title for title, _, _ in RATIOS.values())} |\n"
         f"|---|---|{'---|' * (len(names) + len(RATIOS))}\n"
@@ -218,7 +219,7 @@ def main() -> None:
         f"|---|---|{'---|' * (len(names) + 2)}\n" + "\n".join(rate_rows)
     )
     settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds}
-    settings.update(device=args.device, clock=args.clock, load_average_1min_before_after=load)
+    settings.update(device=args.device, clock=args.clock, load_average_1min_before_after=load, note=args.note)
     name = "update_speed" if args.device == "cpu" else f"update_speed_{th.device(args.device).type}"
     write_results(name, {"settings": settings, "results": results}, header + "\n".join(rows) + rates_table)
 
