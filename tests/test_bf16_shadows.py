@@ -30,7 +30,8 @@ OPTIMIZERS = [
 @pytest.mark.parametrize(("optimizer_class", "kwargs"), OPTIMIZERS)
 def test_adam_step_from_bf16_gradients_is_torch_adam(use_kernel, optimizer_class, kwargs, monkeypatch):
     """Three steps against torch's own Adam fed the same gradients cast to float32: the PyTorch path bit for bit,
-    the compiled kernel within float32 rounding (torch fuses some multiply-adds); the shadow is always the
+    the compiled kernel within float32 rounding (torch fuses some multiply-adds; the kernel multiplies by
+    1 / sqrt(bias_correction2) where torch divides); the shadow is always the
     master rounded to bfloat16, exactly."""
     if use_kernel and bf16_adam._native_kernels() is None:
         pytest.skip("the compiled kernel is not built")

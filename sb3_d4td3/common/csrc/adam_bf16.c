@@ -8,6 +8,7 @@
  *     g = +-grad (+ weight_decay p, unless decoupled: then p = p (1 - lr weight_decay))
  *     m = lerp(m, g, 1 - beta1),  v = beta2 v + (1 - beta2) g g
  *     p = p - step_size m / (sqrt(v) / sqrt(bias_correction2) + eps),  step_size = lr / bias_correction1
+ *     (the kernels multiply by 1 / sqrt(bias_correction2): an ulp from torch's division, and one division less)
  *     shadow = bfloat16(p), rounded to nearest even as torch rounds
  *
  * Against torch's own fused Adam after a cast of the gradient to float32 and of the weights back to bfloat16, one
@@ -41,13 +42,14 @@ static inline uint16_t float_to_bf16(float f) {
 
 /* Adam's hyperparameters of one step, with the weight-decay and sign terms resolved. */
 typedef struct {
-    float sign, l2, decay, beta1, beta2, eps, step_size, bias_correction2_sqrt;
+    float sign, l2, decay, beta1, beta2, eps, step_size, inv_bias_correction2_sqrt;
 } Hyper;
 
 static Hyper hyper(float lr, float beta1, float beta2, float eps, float weight_decay, int decoupled, int maximize,
                    float step_size, float bias_correction2_sqrt) {
     const Hyper h = {maximize ? -1.0f : 1.0f, decoupled ? 0.0f : weight_decay,
-                     decoupled ? 1.0f - lr * weight_decay : 1.0f, beta1, beta2, eps, step_size, bias_correction2_sqrt};
+                     decoupled ? 1.0f - lr * weight_decay : 1.0f, beta1, beta2, eps, step_size,
+                     1.0f / bias_correction2_sqrt};
     return h;
 }
 
@@ -62,7 +64,8 @@ static inline float update(float p, float g, float *restrict exp_avg, float *res
     const float v = exp_avg_sq[i] * h->beta2 + w2 * g * g;
     exp_avg[i] = m;
     exp_avg_sq[i] = v;
-    return p * h->decay + (-h->step_size * m) / (sqrtf(v) / h->bias_correction2_sqrt + h->eps);
+    /* sqrt(v) / sqrt(bias_correction2) as a product with its reciprocal: one division per element, not two */
+    return p * h->decay + (-h->step_size * m) / (sqrtf(v) * h->inv_bias_correction2_sqrt + h->eps);
 }
 
 /* Adam from bfloat16 gradients; shadow = bfloat16(new weights). */
