@@ -128,3 +128,46 @@ def test_bf16_target_copies_follow_the_targets_through_updates_and_loads(tmp_pat
     fp32 = D4TD3("MlpPolicy", "Pendulum-v1", **SMALL)
     actor_target, critic_target = fp32.policy.target_networks()
     assert actor_target is fp32.actor_target and critic_target is fp32.critic_target  # fp32: the targets themselves
+
+
+BF16_MATMULS = th.backends.mkldnn.is_available() and th.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
+@pytest.mark.skipif(not BF16_MATMULS, reason="this CPU has no bfloat16 matmuls")
+def test_bf16_output_layer_multiplies_in_bfloat16_with_float32_outputs():
+    """The critics' float32 output layer: its weights rounded to bfloat16 in the product, its sums and outputs in
+    float32. Oracle: the same layer in plain float32 on the bfloat16-rounded weights, and on the exact ones."""
+    model = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", **SMALL)
+    out = model.critic.layers[-1]
+    hidden = th.rand(2, 64, out.weight.shape[1]).to(th.bfloat16).float()  # the bfloat16 activations it gets
+    with th.no_grad():
+        out.weight.mul_(1 + 2.0**-12)  # off bfloat16's grid
+        exact = th.baddbmm(out.bias, hidden, out.weight)
+        rounded = th.baddbmm(out.bias, hidden, out.weight.to(th.bfloat16).float())
+        with model.policy.autocast(), th.autocast("cpu", enabled=False):
+            assert th.backends.mkldnn.matmul.fp32_precision == "bf16"
+            got = th.baddbmm(out.bias, hidden, out.weight)
+    assert th.backends.mkldnn.matmul.fp32_precision != "bf16"  # restored
+    assert got.dtype == th.float32
+    th.testing.assert_close(got, rounded, rtol=1e-5, atol=1e-6)
+    assert not th.allclose(got, exact, rtol=1e-6, atol=0)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_training_runs_its_backward_passes_in_the_output_layers_mode(precision, monkeypatch):
+    """train's backward passes (outside the forward passes' autocast) see the same float32-matmul mode."""
+    from sb3_d4td3.d4td3 import d4td3 as module
+
+    seen = []
+    original = module.optimizer_step
+
+    def spy(*args, **kwargs):
+        seen.append(th.backends.mkldnn.matmul.fp32_precision)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(module, "optimizer_step", spy)
+    model = D4TD3("MlpPolicy", "Pendulum-v1", precision=precision, **SMALL)
+    before = th.backends.mkldnn.matmul.fp32_precision
+    model.learn(60)
+    assert seen and set(seen) == ({"bf16"} if precision == "bf16" else {before})
+    assert th.backends.mkldnn.matmul.fp32_precision == before

@@ -41,6 +41,31 @@ def autocast(precision: str, device: th.device | str) -> contextlib.AbstractCont
     return th.autocast(th.device(device).type, dtype=th.bfloat16)
 
 
+@contextlib.contextmanager
+def float32_matmuls(precision: str, device: th.device | str) -> Iterator[None]:
+    """The context of the float32 matmuls (the output layers, forward and backward) of a ``precision`` pass.
+
+    At ``"bf16"`` on the CPU they multiply in bfloat16 and accumulate and return float32 (oneDNN's bf16 math mode,
+    ``torch.backends.mkldnn.matmul.fp32_precision = "bf16"``, AMX where the CPU has it): an output keeps float32's
+    resolution, as autocast's float32 output layer gives it, and its weights are rounded to bfloat16 in the
+    product, as every other layer's are. Elsewhere (``"fp32"``, CUDA, a torch without the setting) a no-op. The
+    setting is global while the context lasts (the previous value comes back after).
+
+    :param precision: one of :data:`PRECISIONS`
+    :param device: device of the network
+    """
+    matmul: Any = getattr(th.backends.mkldnn, "matmul", None)
+    if precision == "fp32" or th.device(device).type != "cpu" or not hasattr(matmul, "fp32_precision"):
+        yield
+        return
+    previous = matmul.fp32_precision
+    matmul.fp32_precision = "bf16"
+    try:
+        yield
+    finally:
+        matmul.fp32_precision = previous
+
+
 class Bfloat16Copy:
     """A copy of a network whose weights are held in bfloat16, for no-grad forward passes under :func:`autocast`.
 

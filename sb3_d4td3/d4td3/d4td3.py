@@ -24,7 +24,7 @@ from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer
 from sb3_d4td3.common.dict_buffers import DictNStepPrioritizedReplayBuffer, DictNStepReplayBuffer
 from sb3_d4td3.common.losses import quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
 from sb3_d4td3.common.nested_dict import FlattenNestedDict, is_nested_dict
-from sb3_d4td3.common.precision import optimizer_step, swapped
+from sb3_d4td3.common.precision import float32_matmuls, optimizer_step, swapped
 from sb3_d4td3.common.safe_io import atomic_save
 from sb3_d4td3.common.soft_update import soft_update
 from sb3_d4td3.d4td3.checks import validate_arguments
@@ -263,57 +263,61 @@ class D4TD3(TD3):
         actor_target, critic_target = self.policy.target_networks()  # bf16: copies with bfloat16 weights
         # bf16: the online networks train on bfloat16 shadows of their weights, updated by their Adam steps
         actor_shadows, critic_shadows = self.policy.online_shadows()
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            # n-step buffers give gamma^k of the k steps actually summed; plain buffers leave it to gamma
-            discounts = data.discounts if data.discounts is not None else self.gamma
-            weights = getattr(data, "weights", None)
-            with th.no_grad():
-                # a' = clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
-                with autocast():
-                    next_actions = actor_target(data.next_observations).float()
-                if self.target_policy_noise > 0:
-                    noise = th.randn_like(next_actions).mul_(self.target_policy_noise)
-                    noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
-                    next_actions = (next_actions + noise).clamp_(-1, 1)
-                # Z(s', a') from the target critics, reduced over critics (clipped double Q on distributions)
-                with autocast():
-                    next_quantiles = critic_target(data.next_observations, next_actions).float()
-                next_quantiles = reduce_twin_quantiles(next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net)
-                # Y = R + (1 - done) * gamma^k * Z(s', a'), shape (batch, M)
-                target = data.rewards + (1 - data.dones) * discounts * next_quantiles
-            with autocast(), swapped(critic_shadows):
-                current = self.critic(data.observations, data.actions).float()  # (batch, n_critics, n_quantiles)
-            if self.distributional:
-                # per sample: sum_k mean_ij rho_tau_i(Y_j - theta_ki)
-                per_sample = quantile_huber_loss(current, target, self._taus)
-            else:
-                # per sample: sum_k (Q_k - Y)^2
-                per_sample = (current - target[:, None, :]).pow(2).sum(dim=(1, 2))
-            # importance-sampling weights w_i correct the prioritized sampling: L = mean_i w_i l_i
-            critic_loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
-            critic_losses.append(critic_loss.detach())
-            optimizer_step(self.critic.optimizer, critic_loss, critic_shadows)
-
-            if update_priorities is not None:
+        # bf16: the float32 output layers' matmuls, backward passes included, in bfloat16 with float32 outputs
+        with float32_matmuls(self.policy.precision, self.device):
+            for _ in range(gradient_steps):
+                self._n_updates += 1
+                data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+                # n-step buffers give gamma^k of the k steps actually summed; plain buffers leave it to gamma
+                discounts = data.discounts if data.discounts is not None else self.gamma
+                weights = getattr(data, "weights", None)
                 with th.no_grad():
-                    # p_i = mean_k |mean_j Y_j - mean_i theta_ki| + epsilon
-                    td_error = (target.mean(dim=1, keepdim=True) - current.mean(dim=2)).abs().mean(dim=1)
-                    priorities = (td_error + self.priority_epsilon).cpu().numpy()
-                update_priorities(getattr(data, "indices", None), priorities)
-                priorities_mean.append(priorities.mean())
+                    # a' = clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
+                    with autocast():
+                        next_actions = actor_target(data.next_observations).float()
+                    if self.target_policy_noise > 0:
+                        noise = th.randn_like(next_actions).mul_(self.target_policy_noise)
+                        noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
+                        next_actions = (next_actions + noise).clamp_(-1, 1)
+                    # Z(s', a') from the target critics, reduced over critics (clipped double Q on distributions)
+                    with autocast():
+                        next_quantiles = critic_target(data.next_observations, next_actions).float()
+                    next_quantiles = reduce_twin_quantiles(
+                        next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net
+                    )
+                    # Y = R + (1 - done) * gamma^k * Z(s', a'), shape (batch, M)
+                    target = data.rewards + (1 - data.dones) * discounts * next_quantiles
+                with autocast(), swapped(critic_shadows):
+                    current = self.critic(data.observations, data.actions).float()  # (batch, n_critics, n_quantiles)
+                if self.distributional:
+                    # per sample: sum_k mean_ij rho_tau_i(Y_j - theta_ki)
+                    per_sample = quantile_huber_loss(current, target, self._taus)
+                else:
+                    # per sample: sum_k (Q_k - Y)^2
+                    per_sample = (current - target[:, None, :]).pow(2).sum(dim=(1, 2))
+                # importance-sampling weights w_i correct the prioritized sampling: L = mean_i w_i l_i
+                critic_loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
+                critic_losses.append(critic_loss.detach())
+                optimizer_step(self.critic.optimizer, critic_loss, critic_shadows)
 
-            if self._n_updates % self.policy_delay == 0:
-                # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1); a new
-                # autocast region: the critics' bfloat16 weights are those after their optimizer step
-                with autocast(), swapped(actor_shadows), swapped(critic_shadows):
-                    q_values = self.critic.q_values(data.observations, self.actor(data.observations), actor_members)
-                actor_loss = -q_values.float().min(dim=1).values.mean()
-                actor_losses.append(actor_loss.detach())
-                # the critics get no gradient from this loss
-                optimizer_step(self.actor.optimizer, actor_loss, actor_shadows, inputs=self._actor_params)
-                self._update_targets()
+                if update_priorities is not None:
+                    with th.no_grad():
+                        # p_i = mean_k |mean_j Y_j - mean_i theta_ki| + epsilon
+                        td_error = (target.mean(dim=1, keepdim=True) - current.mean(dim=2)).abs().mean(dim=1)
+                        priorities = (td_error + self.priority_epsilon).cpu().numpy()
+                    update_priorities(getattr(data, "indices", None), priorities)
+                    priorities_mean.append(priorities.mean())
+
+                if self._n_updates % self.policy_delay == 0:
+                    # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1); a new
+                    # autocast region: the critics' bfloat16 weights are those after their optimizer step
+                    with autocast(), swapped(actor_shadows), swapped(critic_shadows):
+                        q_values = self.critic.q_values(data.observations, self.actor(data.observations), actor_members)
+                    actor_loss = -q_values.float().min(dim=1).values.mean()
+                    actor_losses.append(actor_loss.detach())
+                    # the critics get no gradient from this loss
+                    optimizer_step(self.actor.optimizer, actor_loss, actor_shadows, inputs=self._actor_params)
+                    self._update_targets()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:

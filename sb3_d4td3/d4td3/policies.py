@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -19,7 +19,14 @@ from torch import nn
 
 from sb3_d4td3.common.bf16_adam import supports as shadow_step_supports
 from sb3_d4td3.common.nested_dict import flatten_dict_obs
-from sb3_d4td3.common.precision import MATMUL_LAYERS, Bfloat16Copy, Bfloat16Shadows, autocast, check_precision
+from sb3_d4td3.common.precision import (
+    MATMUL_LAYERS,
+    Bfloat16Copy,
+    Bfloat16Shadows,
+    autocast,
+    check_precision,
+    float32_matmuls,
+)
 from sb3_d4td3.d4td3.checks import check_critic_sizes
 from sb3_d4td3.d4td3.critics import BatchedLinear, QuantileCriticEnsemble
 
@@ -206,9 +213,12 @@ class D4TD3Policy(TD3Policy):
                 shadows.refresh()  # and the online networks
         return result
 
-    def autocast(self) -> contextlib.AbstractContextManager:
-        """The context of this policy's forward passes (bfloat16 autocast for ``precision="bf16"``)."""
-        return autocast(self.precision, self.device)
+    @contextlib.contextmanager
+    def autocast(self) -> Iterator[None]:
+        """The context of this policy's forward passes (for ``precision="bf16"``: bfloat16 autocast, and the float32
+        output layers' matmuls in bfloat16 with float32 outputs, :func:`~sb3_d4td3.common.precision.float32_matmuls`)."""
+        with autocast(self.precision, self.device), float32_matmuls(self.precision, self.device):
+            yield
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         with self.autocast():
