@@ -32,6 +32,14 @@ NOTES = {
         "are the default now; the learning issue re-runs these results on them.\n\n"
     ),
 }
+# the bf16 parity runs predate the output layers' matmuls in bfloat16 (issue 14)
+BF16_NOTE = (
+    "> **STALE for the current bf16 numerics.** These runs computed the float32 output layers in plain float32; "
+    '`precision="bf16"` now multiplies them in bfloat16 with float32 sums and outputs '
+    "(`sb3_d4td3.common.precision.float32_matmuls`), so their weights are rounded in the product as every other "
+    "layer's. The parity runs are to be made again on these numerics.\n\n"
+)
+NOTES.update(mujoco_bf16=BF16_NOTE, l2m_bf16=BF16_NOTE)
 
 
 def load(suite: str) -> tuple[list[dict], list[str]]:
@@ -305,7 +313,7 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
             f"{low[-1]:.0f} to {high[-1]:.0f}; bf16 finals: {', '.join(f'{v:.0f}' for v in bf16[:, -1])}.\n"
         )
     _plot("learning_bf16", f"{env_id}: D4TD3 bf16 against fp32's seeds", curves, band="d4td3 fp32" if fp32 else None)
-    table = (
+    table = NOTES["mujoco_bf16"] + (
         f"# bf16 parity: D4TD3 on {env_id}, {spec.n_timesteps // 1000}k steps, net [256, 256]\n\n"
         '`precision="bf16"` against the mujoco suite\'s fp32 D4TD3 (same seeds, yml and evaluations: every '
         f"{spec.eval_freq} steps on {spec.eval_episodes} episodes). Curves: `learning_bf16.png` (fp32: min-max band of "
@@ -360,7 +368,7 @@ def l2m_bf16_report(results: list[dict], pending: list[str]) -> dict:
                 (Path(staged) / name / run.name).symlink_to(run.resolve(), target_is_directory=True)
         labels = [name for name, (_, runs) in groups.items() if runs]
         plot_learning_curves(staged, env_id, labels, RESULTS / "learning_l2m_bf16.png", "updates", "reward", 1)
-    table = (
+    table = NOTES["l2m_bf16"] + (
         f"# bf16 parity: D4TD3 on {env_id}, the l2m suite's scaled run ({results[0]['n_updates']} updates)\n\n"
         '`precision="bf16"` against the l2m suite\'s fp32 D4TD3 (same yml, seeds and budget: 22 envs, nets [512, 512, '
         "256], 10 updates per 22 steps; both on `dynamics='mujoco'`, the l2m suite's). Experiment 2: 50 fixed-seed "
