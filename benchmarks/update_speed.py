@@ -133,6 +133,11 @@ def matmul_gflops(device: str, dtype: th.dtype, size: tuple[int, int, int] = (25
     return 2 * m * k * n / seconds / 1e9
 
 
+def round_ratios(times: dict[str, list[float]], num: str, den: str) -> list[float]:
+    """Each round's ratio of model ``num``'s time to model ``den``'s (timed seconds apart in that round)."""
+    return [a / b for a, b in zip(times[num], times[den], strict=True)]
+
+
 def cpu_time_per_call(fn, repeats: int, warmup: int = 3) -> float:
     """As ``benchmarks.common.time_per_call``, in process CPU seconds (all threads): robust to other load."""
     return time_per_call(fn, repeats, warmup, clock=time.process_time)
@@ -154,7 +159,7 @@ def main() -> None:
     archs = [[int(n) for n in arch.split(",")] for arch in args.archs.split(";")]
     threads = [int(n) for n in args.threads.split(",")] if args.device == "cpu" else [th.get_num_threads()]
     load_before = os.getloadavg()[0]
-    results, rows, rate_rows = [], [], []
+    results, rows, rate_rows, spreads = [], [], [], []
     for net_arch in archs:
         th.set_num_threads(1)
         models = make_models(net_arch, args.device)
@@ -184,8 +189,10 @@ def main() -> None:
                 "gflops": {name: flops[name] / (1e6 * ms[name]) for name in models},
                 "bare_matmul_gflops": peers,
                 # each ratio: the median over rounds of the round's ratio (the two measured seconds apart)
-                **{
-                    key: statistics.median(a / b for a, b in zip(times[num], times[den], strict=True))
+                **{key: statistics.median(round_ratios(times, num, den)) for key, (_, num, den) in RATIOS.items()},
+                # and its lowest and highest round: how far this machine's speed moved the ratio during the run
+                "ratio_range_over_rounds": {
+                    key: [min(round_ratios(times, num, den)), max(round_ratios(times, num, den))]
                     for key, (_, num, den) in RATIOS.items()
                 },
             }
@@ -194,6 +201,8 @@ def main() -> None:
             times_cells = " | ".join(f"{ms[name]:.1f}" for name in MODEL_NAMES)
             ratios = " | ".join(f"{entry[key]:.2f}" for key in RATIOS)
             rows.append(f"| {arch} | {n_threads} | {times_cells} | {ratios} |")
+            low, high = entry["ratio_range_over_rounds"]["ratio_d4td3_bf16_td3"]
+            spreads.append(f"{arch}, {n_threads} thread(s): {low:.2f} to {high:.2f}")
             rates = " | ".join(f"{entry['gflops'][name]:.0f}" for name in MODEL_NAMES)
             rate_rows.append(f"| {arch} | {n_threads} | {rates} | {peers['float32']:.0f} | {peers['bfloat16']:.0f} |")
             print(rows[-1], rate_rows[-1], sep="\n", flush=True)
@@ -213,7 +222,8 @@ def main() -> None:
         f"| net_arch | threads | {' | '.join(names)} | {' | '.join(title for title, _, _ in RATIOS.values())} |\n"
         f"|---|---|{'---|' * (len(names) + len(RATIOS))}\n"
     )
-    rates_table = (
+    spread = "\n\nD4TD3 bf16/TD3, lowest and highest round: " + "; ".join(spreads) + "."
+    rates_table = spread + (
         "\n\n## GFLOP/s (matmul FLOPs of a gradient step over its time; bare 256x512x512 matmul as the peer)\n\n"
         f"| net_arch | threads | {' | '.join(names)} | matmul fp32 | matmul bf16 |\n"
         f"|---|---|{'---|' * (len(names) + 2)}\n" + "\n".join(rate_rows)
