@@ -154,7 +154,8 @@ class QuantileCriticEnsemble(BaseModel):
             weight, bias = params(index, layers[index].weight, layers[index].bias)
             if index == last and th.is_autocast_enabled(h.device.type):
                 # the output layer in float32: a bfloat16 output keeps 8 significant bits, so a return of ~300 would
-                # be rounded to steps of 2, the size of a reward (about 2 % of the critic's matmul FLOPs)
+                # be rounded to steps of 2, the size of a reward (about 2 % of the critic's matmul FLOPs; on the CPU
+                # multiplied in bfloat16 with float32 sums, see precision.float32_matmuls)
                 with th.autocast(h.device.type, enabled=False):
                     return th.baddbmm(bias, h.float(), weight)
             h = th.baddbmm(bias, h, weight)

@@ -105,7 +105,8 @@ class D4TD3(TD3):
     :param priority_epsilon: added to ``|TD error|`` so that no priority is zero (> 0)
     :param precision: compute precision of the actor's and critics' forward and backward passes: ``"fp32"`` or
         ``"bf16"`` (bfloat16 autocast; master weights, Adam state, target networks, targets, the loss's
-        accumulation, importance weights and priorities stay float32). ``D4TD3.load(path, precision=...)``
+        accumulation, importance weights and priorities stay float32, and the output layers, whose matmuls
+        multiply in bfloat16, sum and return float32). ``D4TD3.load(path, precision=...)``
         loads a model saved in one precision to run in the other
     :param stats_window_size: episodes averaged in the rollout logs
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard)
