@@ -6,7 +6,7 @@ import io
 import pathlib
 import warnings
 from collections.abc import Iterable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
@@ -24,7 +24,7 @@ from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer
 from sb3_d4td3.common.dict_buffers import DictNStepPrioritizedReplayBuffer, DictNStepReplayBuffer
 from sb3_d4td3.common.losses import quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
 from sb3_d4td3.common.nested_dict import FlattenNestedDict, is_nested_dict
-from sb3_d4td3.common.precision import float32_matmuls, optimizer_step, swapped
+from sb3_d4td3.common.precision import Bfloat16Shadows, float32_matmuls, optimizer_step, swapped
 from sb3_d4td3.common.safe_io import atomic_save
 from sb3_d4td3.common.soft_update import soft_update
 from sb3_d4td3.d4td3.checks import validate_arguments
@@ -34,6 +34,16 @@ from sb3_d4td3.d4td3.policies import CnnPolicy, D4TD3Policy, MlpPolicy, MultiInp
 N_STEP_BUFFERS = (NStepReplayBuffer, DictNStepReplayBuffer)  # buffers that take n_steps and gamma
 
 SelfD4TD3 = TypeVar("SelfD4TD3", bound="D4TD3")
+
+
+class _Networks(NamedTuple):
+    """What a gradient step runs: the target networks' forward copies, and the online networks' bfloat16 shadows
+    (None in ``"fp32"``)."""
+
+    actor_target: th.nn.Module
+    critic_target: th.nn.Module
+    actor_shadows: Bfloat16Shadows | None
+    critic_shadows: Bfloat16Shadows | None
 
 
 class D4TD3(TD3):
@@ -253,82 +263,86 @@ class D4TD3(TD3):
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        buffer = self.replay_buffer
-        update_priorities = getattr(buffer, "update_priorities", None)
-        update_beta = getattr(buffer, "update_beta", None)
+        update_beta = getattr(self.replay_buffer, "update_beta", None)
         if update_beta is not None:
             update_beta(1.0 - self._current_progress_remaining)
-        actor_members = 1 if self.actor_critic == "first" else None
-        actor_losses, critic_losses, priorities_mean = [], [], []
-        autocast = self.policy.autocast  # bf16: the forward passes in bfloat16, their outputs back to float32
-        actor_target, critic_target = self.policy.target_networks()  # bf16: copies with bfloat16 weights
-        # bf16: the online networks train on bfloat16 shadows of their weights, updated by their Adam steps
-        actor_shadows, critic_shadows = self.policy.online_shadows()
+        # bf16: target copies with bfloat16 weights, and the online networks' bfloat16 shadows (their Adam steps
+        # update them)
+        networks = _Networks(*self.policy.target_networks(), *self.policy.online_shadows())
+        logs: dict[str, list] = {"actor_loss": [], "critic_loss": [], "priority_mean": []}
         # bf16: the float32 output layers' matmuls, backward passes included, in bfloat16 with float32 outputs
         with float32_matmuls(self.policy.precision, self.device):
             for _ in range(gradient_steps):
-                self._n_updates += 1
-                data = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-                # n-step buffers give gamma^k of the k steps actually summed; plain buffers leave it to gamma
-                discounts = data.discounts if data.discounts is not None else self.gamma
-                weights = getattr(data, "weights", None)
-                with th.no_grad():
-                    # a' = clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
-                    with autocast():
-                        next_actions = actor_target(data.next_observations).float()
-                    if self.target_policy_noise > 0:
-                        noise = th.randn_like(next_actions).mul_(self.target_policy_noise)
-                        noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
-                        next_actions = (next_actions + noise).clamp_(-1, 1)
-                    # Z(s', a') from the target critics, reduced over critics (clipped double Q on distributions)
-                    with autocast():
-                        next_quantiles = critic_target(data.next_observations, next_actions).float()
-                    next_quantiles = reduce_twin_quantiles(
-                        next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net
-                    )
-                    # Y = R + (1 - done) * gamma^k * Z(s', a'), shape (batch, M)
-                    target = data.rewards + (1 - data.dones) * discounts * next_quantiles
-                with autocast(), swapped(critic_shadows):
-                    current = self.critic(data.observations, data.actions).float()  # (batch, n_critics, n_quantiles)
-                if self.distributional:
-                    # per sample: sum_k mean_ij rho_tau_i(Y_j - theta_ki)
-                    per_sample = quantile_huber_loss(current, target, self._taus)
-                else:
-                    # per sample: sum_k (Q_k - Y)^2
-                    per_sample = (current - target[:, None, :]).pow(2).sum(dim=(1, 2))
-                # importance-sampling weights w_i correct the prioritized sampling: L = mean_i w_i l_i
-                critic_loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
-                critic_losses.append(critic_loss.detach())
-                optimizer_step(self.critic.optimizer, critic_loss, critic_shadows)
-
-                if update_priorities is not None:
-                    with th.no_grad():
-                        # p_i = mean_k |mean_j Y_j - mean_i theta_ki| + epsilon
-                        td_error = (target.mean(dim=1, keepdim=True) - current.mean(dim=2)).abs().mean(dim=1)
-                        priorities = (td_error + self.priority_epsilon).cpu().numpy()
-                    update_priorities(getattr(data, "indices", None), priorities)
-                    priorities_mean.append(priorities.mean())
-
-                if self._n_updates % self.policy_delay == 0:
-                    # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1); a new
-                    # autocast region: the critics' bfloat16 weights are those after their optimizer step
-                    with autocast(), swapped(actor_shadows), swapped(critic_shadows):
-                        q_values = self.critic.q_values(data.observations, self.actor(data.observations), actor_members)
-                    actor_loss = -q_values.float().min(dim=1).values.mean()
-                    actor_losses.append(actor_loss.detach())
-                    # the critics get no gradient from this loss
-                    optimizer_step(self.actor.optimizer, actor_loss, actor_shadows, inputs=self._actor_params)
-                    self._update_targets()
+                self._gradient_step(batch_size, networks, logs)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if actor_losses:
-            self.logger.record("train/actor_loss", th.stack(actor_losses).mean().item())
-        self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
-        if priorities_mean:
-            self.logger.record("train/priority_mean", float(np.mean(priorities_mean)))
-        beta = getattr(buffer, "beta", None)
+        for key in ("actor_loss", "critic_loss"):
+            if logs[key]:
+                self.logger.record(f"train/{key}", th.stack(logs[key]).mean().item())
+        if logs["priority_mean"]:
+            self.logger.record("train/priority_mean", float(np.mean(logs["priority_mean"])))
+        beta = getattr(self.replay_buffer, "beta", None)
         if beta is not None:
             self.logger.record("train/beta", float(beta))
+
+    def _gradient_step(self, batch_size: int, networks: _Networks, logs: dict[str, list]) -> None:
+        """One update: the critics on a sampled batch, its priorities, and on every ``policy_delay``-th update the
+        actor and the targets. Losses and the mean priority go into ``logs``."""
+        self._n_updates += 1
+        data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+        weights = getattr(data, "weights", None)
+        target = self._target_quantiles(data, networks)
+        with self.policy.autocast(), swapped(networks.critic_shadows):
+            current = self.critic(data.observations, data.actions).float()  # (batch, n_critics, n_quantiles)
+        if self.distributional:
+            # per sample: sum_k mean_ij rho_tau_i(Y_j - theta_ki)
+            per_sample = quantile_huber_loss(current, target, self._taus)
+        else:
+            # per sample: sum_k (Q_k - Y)^2
+            per_sample = (current - target[:, None, :]).pow(2).sum(dim=(1, 2))
+        # importance-sampling weights w_i correct the prioritized sampling: L = mean_i w_i l_i
+        critic_loss = (per_sample * weights.view(-1)).mean() if weights is not None else per_sample.mean()
+        logs["critic_loss"].append(critic_loss.detach())
+        optimizer_step(self.critic.optimizer, critic_loss, networks.critic_shadows)
+
+        update_priorities = getattr(self.replay_buffer, "update_priorities", None)
+        if update_priorities is not None:
+            with th.no_grad():
+                # p_i = mean_k |mean_j Y_j - mean_i theta_ki| + epsilon
+                td_error = (target.mean(dim=1, keepdim=True) - current.mean(dim=2)).abs().mean(dim=1)
+                priorities = (td_error + self.priority_epsilon).cpu().numpy()
+            update_priorities(getattr(data, "indices", None), priorities)
+            logs["priority_mean"].append(priorities.mean())
+
+        if self._n_updates % self.policy_delay == 0:
+            # maximise Q(s, pi(s)) = mean_i theta_ki(s, pi(s)) of the lower-mean critic (or of critic 1); a new
+            # autocast region: the critics' bfloat16 weights are those after their optimizer step
+            actor_members = 1 if self.actor_critic == "first" else None
+            with self.policy.autocast(), swapped(networks.actor_shadows), swapped(networks.critic_shadows):
+                q_values = self.critic.q_values(data.observations, self.actor(data.observations), actor_members)
+            actor_loss = -q_values.float().min(dim=1).values.mean()
+            logs["actor_loss"].append(actor_loss.detach())
+            # the critics get no gradient from this loss
+            optimizer_step(self.actor.optimizer, actor_loss, networks.actor_shadows, inputs=self._actor_params)
+            self._update_targets()
+
+    @th.no_grad()
+    def _target_quantiles(self, data: Any, networks: _Networks) -> th.Tensor:
+        """Y = R + (1 - done) gamma^k Z(s', a'), shape (batch, M): the target critics' quantiles at the smoothed
+        target action, reduced over critics (clipped double Q on distributions)."""
+        # n-step buffers give gamma^k of the k steps actually summed; plain buffers leave it to gamma
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        # a' = clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
+        with self.policy.autocast():
+            next_actions = networks.actor_target(data.next_observations).float()
+        if self.target_policy_noise > 0:
+            noise = th.randn_like(next_actions).mul_(self.target_policy_noise)
+            noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (next_actions + noise).clamp_(-1, 1)
+        with self.policy.autocast():
+            next_quantiles = networks.critic_target(data.next_observations, next_actions).float()
+        next_quantiles = reduce_twin_quantiles(next_quantiles, self.twin_reduction, self.top_quantiles_to_drop_per_net)
+        return data.rewards + (1 - data.dones) * discounts * next_quantiles
 
     def _update_targets(self) -> None:
         """theta' <- tau theta + (1 - tau) theta' for actor and critics (SB3's ``polyak_update``, bit for bit; in
