@@ -171,3 +171,15 @@ def test_training_runs_its_backward_passes_in_the_output_layers_mode(precision, 
     model.learn(60)
     assert seen and set(seen) == ({"bf16"} if precision == "bf16" else {before})
     assert th.backends.mkldnn.matmul.fp32_precision == before
+
+
+def test_float32_matmuls_is_a_no_op_in_fp32_and_restores_after_an_error():
+    from sb3_d4td3.common.precision import float32_matmuls
+
+    before = th.backends.mkldnn.matmul.fp32_precision
+    with float32_matmuls("fp32", "cpu"):
+        assert th.backends.mkldnn.matmul.fp32_precision == before
+    with pytest.raises(RuntimeError, match="inside"), float32_matmuls("bf16", "cpu"):
+        assert th.backends.mkldnn.matmul.fp32_precision == "bf16"
+        raise RuntimeError("inside")
+    assert th.backends.mkldnn.matmul.fp32_precision == before
