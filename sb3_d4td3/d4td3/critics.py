@@ -145,9 +145,9 @@ class QuantileCriticEnsemble(BaseModel):
             features = features if features.requires_grad else features.to(dtype)
             actions = actions if actions.requires_grad else actions.to(dtype)
         h = th.baddbmm(bias, features.expand(k, -1, -1), weight)
-        if th.is_autocast_enabled(h.device.type):
+        if th.is_autocast_enabled(h.device.type) and not h.dtype == actions.dtype == action_weight.dtype:
             h = th.baddbmm(h, actions.expand(k, -1, -1), action_weight)
-        else:
+        else:  # bfloat16 shadows and cast actions under autocast: one dtype, in place too
             h = h.baddbmm_(actions.expand(k, -1, -1), action_weight)
         for index in range(1, last + 1):
             h = th.relu_(h) if self._relu else self.activation(h)
