@@ -26,7 +26,7 @@ $(VENV)/.installed: $(LOCK) setup.cfg setup.py pyproject.toml
 	touch $@
 
 # The C kernels (built in place by the editable install) again whenever a source changes.
-KERNELS := $(wildcard sb3_d4td3/*/csrc/*.c sb3_d4td3/*/*/csrc/*.c)
+KERNELS := $(wildcard sb3_d4td3/*/csrc/*.[ch] sb3_d4td3/*/*/csrc/*.[ch])
 $(VENV)/.kernels: $(VENV)/.installed $(KERNELS)
 	$(PIP) install --no-deps --no-build-isolation -e .
 	touch $@

@@ -7,8 +7,9 @@ regular wheel, and into the editable wheel's root for ``pip install -e``.
 
 Each ``<package>/csrc/<name>.c`` becomes ``<package>/_<name>*.so`` (in place for ``pip install -e``), a plain shared
 library loaded with ctypes (no Python API, no MuJoCo header; :mod:`sb3_d4td3.common.native`): the ``"osim"``
-dynamics' step (``envs/l2m/osim_kernel.py``), the quantile Huber loss's sums (``common/quantile_huber.py``) and the
-bf16 Adam step (``common/bf16_adam.py``). All are optional: without a compiler the install goes on, and their
+dynamics' step (``envs/l2m/osim_kernel.py``), the quantile Huber loss's sums (``common/quantile_huber.py``), the
+bf16 Adam step (``common/bf16_adam.py``) and the soft update (``common/soft_update.py``); the last two share
+``common/csrc/bf16.h``. All are optional: without a compiler the install goes on, and their
 callers run the NumPy / PyTorch code.
 """
 
@@ -53,11 +54,12 @@ class BuildCtypesExt(build_ext):
         return ext.export_symbols  # not a Python module: there is no PyInit_ function to export
 
 
+BF16 = ["sb3_d4td3/common/csrc/bf16.h"]  # the header the bfloat16 kernels share
 KERNELS = [
     Extension("sb3_d4td3.envs.l2m._osim_kernel", sources=["sb3_d4td3/envs/l2m/csrc/osim_kernel.c"], optional=True),
     Extension("sb3_d4td3.common._quantile_huber", sources=["sb3_d4td3/common/csrc/quantile_huber.c"], optional=True),
-    Extension("sb3_d4td3.common._adam_bf16", sources=["sb3_d4td3/common/csrc/adam_bf16.c"], optional=True),
-    Extension("sb3_d4td3.common._soft_update", sources=["sb3_d4td3/common/csrc/soft_update.c"], optional=True),
+    Extension("sb3_d4td3.common._adam_bf16", sources=["sb3_d4td3/common/csrc/adam_bf16.c"], depends=BF16, optional=True),
+    Extension("sb3_d4td3.common._soft_update", sources=["sb3_d4td3/common/csrc/soft_update.c"], depends=BF16, optional=True),
 ]
 
 setup(cmdclass={"build_py": BuildPyWithPth, "build_ext": BuildCtypesExt}, ext_modules=KERNELS)

@@ -4,9 +4,11 @@ import csv
 import importlib.resources
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
+import tarfile
 import zipfile
 from pathlib import Path
 
@@ -436,6 +438,25 @@ def test_fallback_without_the_hook(tmp_path):
     assert probe(code, no_hook=True, cwd=tmp_path) == [str(PACKAGE_YML / "d4td3.yml"), "subproc_for_several"]
     bad = subprocess.run([sys.executable, "-m", "sb3_d4td3.zoo", "fly"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "train|enjoy|record_video" in bad.stderr
+
+
+def test_sdist_ships_every_kernel_source_and_header(tmp_path):
+    """An install from the sdist compiles the same kernels: each ``csrc`` file and each header it includes is in it."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ["setup.py", "setup.cfg", "pyproject.toml", "MANIFEST.in", "sb3_d4td3_hook.py", "sb3_d4td3_hook.pth"]:
+        shutil.copy(ROOT / name, src / name)
+    (src / "README.md").write_text("sb3-d4td3\n")
+    shutil.copytree(ROOT / "sb3_d4td3", src / "sb3_d4td3", ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    run(["setup.py", "-q", "sdist", "-d", str(tmp_path / "dist")], src)
+    with tarfile.open(next((tmp_path / "dist").glob("sb3_d4td3-*.tar.gz"))) as archive:
+        shipped = {name.split("/", 1)[1] for name in archive.getnames() if "/" in name}
+    sources = sorted(ROOT.glob("sb3_d4td3/**/csrc/*.c"))
+    assert len(sources) >= 4
+    for source in sources:
+        headers = re.findall(r'^#include "([^"]+)"', source.read_text(), flags=re.MULTILINE)
+        needed = [source, *(source.parent / header for header in headers)]
+        assert {str(path.relative_to(ROOT)) for path in needed} <= shipped, source.name
 
 
 @pytest.mark.slow

@@ -17,17 +17,21 @@ import torch as th
 
 from sb3_d4td3.common.native import load_library
 
-_NATIVE: list = []  # [{copy dtype: kernel} or None], loaded on first use
+_NATIVE: list = []  # [{copy dtype, or None for no copy: kernel} or None], loaded on first use
 
 
-def _native_kernels() -> dict[th.dtype, Callable[..., None]] | None:
-    """The compiled kernels by the copy's dtype, or None (:mod:`sb3_d4td3.common.native`)."""
+def _native_kernels() -> dict[th.dtype | None, Callable[..., None]] | None:
+    """The compiled kernels by the copy's dtype (None: the target has no copy), or None
+    (:mod:`sb3_d4td3.common.native`)."""
     if not _NATIVE:
         lib = load_library(Path(__file__).parent, "_soft_update")
-        kernels = None if lib is None else {th.bfloat16: lib.soft_update_bf16, th.float32: lib.soft_update_f32}
-        for kernel in (kernels or {}).values():
-            kernel.argtypes = [*[ctypes.c_void_p] * 3, ctypes.c_long, ctypes.c_float, ctypes.c_float]
-            kernel.restype = None
+        kernels = None
+        if lib is not None:
+            kernels = {None: lib.soft_update, th.bfloat16: lib.soft_update_bf16, th.float32: lib.soft_update_f32}
+            for copy_dtype, kernel in kernels.items():
+                pointers = [ctypes.c_void_p] * (2 if copy_dtype is None else 3)
+                kernel.argtypes = [*pointers, ctypes.c_long, ctypes.c_float, ctypes.c_float]
+                kernel.restype = None
         _NATIVE.append(kernels)
     return _NATIVE[0]
 
@@ -53,12 +57,11 @@ def soft_update(
     kernels = _native_kernels()
     with th.no_grad():
         for param, target, copy in zip(params, target_params, copies, strict=True):
-            kernel = None if kernels is None else kernels.get(target.dtype if copy is None else copy.dtype)
+            kernel = None if kernels is None else kernels.get(None if copy is None else copy.dtype)
             tensors = [param, target] + ([] if copy is None else [copy])
             native = all(t.device.type == "cpu" and t.is_contiguous() and t.shape == target.shape for t in tensors)
             if kernel is not None and native and param.dtype == target.dtype == th.float32:
-                pointers = [t.data_ptr() for t in tensors] + ([] if copy is not None else [None])
-                kernel(*pointers, target.numel(), tau, 1 - tau)
+                kernel(*[t.data_ptr() for t in tensors], target.numel(), tau, 1 - tau)
             else:
                 torch_soft_update(param, target, tau, copy)
 

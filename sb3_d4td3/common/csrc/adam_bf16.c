@@ -13,32 +13,12 @@
  *
  * Against torch's own fused Adam after a cast of the gradient to float32 and of the weights back to bfloat16, one
  * pass reads 2 bytes of gradient instead of 2 + 4 and writes 2 of copy instead of 4 + 2. Called through ctypes
- * (no Python API). target_clones picks the widest vector unit at load time (the build has no -march; AVX-512 as
- * x86-64-v4, with the 16-bit lanes of AVX512BW: AVX512F alone packs bfloat16 four times slower than AVX2).
+ * (no Python API); compiled for each vector unit (bf16.h).
  */
 #include <math.h>
 #include <stdint.h>
-#include <string.h>
 
-static inline float bf16_to_float(uint16_t h) {
-    const uint32_t bits = (uint32_t)h << 16;
-    float f;
-    memcpy(&f, &bits, sizeof(f));
-    return f;
-}
-
-static inline uint16_t float_to_bf16(float f) {
-    uint32_t bits;
-    memcpy(&bits, &f, sizeof(bits));
-    const uint32_t rounded = (bits + 0x7FFFu + ((bits >> 16) & 1u)) >> 16; /* round to nearest, ties to even */
-    return (uint16_t)((bits & 0x7FFFFFFFu) > 0x7F800000u ? 0x7FC0u : rounded); /* NaN as torch; no branch */
-}
-
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define VECTOR_CLONES __attribute__((target_clones("arch=x86-64-v4", "avx2", "default"), optimize("tree-vectorize")))
-#else
-#define VECTOR_CLONES
-#endif
+#include "bf16.h"
 
 /* Adam's hyperparameters of one step, with the weight-decay and sign terms resolved. */
 typedef struct {

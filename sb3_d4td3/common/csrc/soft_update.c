@@ -1,5 +1,5 @@
-/* The soft update of a target network's float32 weights, writing the target's copy (bfloat16, or float32) in the
- * same pass: the kernels behind sb3_d4td3.common.soft_update.soft_update.
+/* The soft update of a target network's float32 weights, optionally writing the target's copy (bfloat16, or
+ * float32) in the same pass: the kernels behind sb3_d4td3.common.soft_update.soft_update.
  *
  * Polyak averaging (Lillicrap et al. 2016), with SB3's polyak_update's two roundings:
  *
@@ -8,50 +8,42 @@
  *     copy = bfloat16(t)       (rounded to nearest even as torch rounds), or float32(t)
  *
  * SB3's two passes and the copy's refresh read and write the target three times; here once. Built and called as
- * adam_bf16.c (ctypes, target_clones, no -march; -ffp-contract=off: the only fused multiply-add is the explicit one).
+ * adam_bf16.c (ctypes, bf16.h; -ffp-contract=off: the only fused multiply-add is the explicit one).
  */
 #include <math.h>
 #include <stdint.h>
-#include <string.h>
 
-static inline uint16_t float_to_bf16(float f) {
-    uint32_t bits;
-    memcpy(&bits, &f, sizeof(bits));
-    const uint32_t rounded = (bits + 0x7FFFu + ((bits >> 16) & 1u)) >> 16; /* round to nearest, ties to even */
-    return (uint16_t)((bits & 0x7FFFFFFFu) > 0x7F800000u ? 0x7FC0u : rounded); /* NaN as torch; no branch */
+#include "bf16.h"
+
+/* The new target value of element i. */
+static inline float polyak(const float *restrict param, const float *restrict target, long i, float tau,
+                           float one_minus_tau) {
+    return fmaf(tau, param[i], target[i] * one_minus_tau);
 }
 
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define VECTOR_CLONES __attribute__((target_clones("arch=x86-64-v4", "avx2", "default"), optimize("tree-vectorize")))
-#else
-#define VECTOR_CLONES
-#endif
+/* t = t (1 - tau) + tau p (a target without a copy). */
+VECTOR_CLONES
+void soft_update(const float *restrict param, float *restrict target, long n, float tau, float one_minus_tau) {
+    for (long i = 0; i < n; ++i) target[i] = polyak(param, target, i, tau, one_minus_tau);
+}
 
-/* t = t (1 - tau) + tau p; copy = bfloat16(t) (copy may be NULL: none). */
+/* t = t (1 - tau) + tau p; copy = bfloat16(t). */
 VECTOR_CLONES
 void soft_update_bf16(const float *restrict param, float *restrict target, uint16_t *restrict copy, long n,
                       float tau, float one_minus_tau) {
-    if (copy == NULL) {
-        for (long i = 0; i < n; ++i) target[i] = fmaf(tau, param[i], target[i] * one_minus_tau);
-        return;
-    }
     for (long i = 0; i < n; ++i) {
-        const float t = fmaf(tau, param[i], target[i] * one_minus_tau);
+        const float t = polyak(param, target, i, tau, one_minus_tau);
         target[i] = t;
         copy[i] = float_to_bf16(t);
     }
 }
 
-/* t = t (1 - tau) + tau p; copy = t (copy may be NULL: none). */
+/* t = t (1 - tau) + tau p; copy = t. */
 VECTOR_CLONES
 void soft_update_f32(const float *restrict param, float *restrict target, float *restrict copy, long n, float tau,
                      float one_minus_tau) {
-    if (copy == NULL) {
-        for (long i = 0; i < n; ++i) target[i] = fmaf(tau, param[i], target[i] * one_minus_tau);
-        return;
-    }
     for (long i = 0; i < n; ++i) {
-        const float t = fmaf(tau, param[i], target[i] * one_minus_tau);
+        const float t = polyak(param, target, i, tau, one_minus_tau);
         target[i] = t;
         copy[i] = t;
     }
