@@ -181,6 +181,7 @@ def main() -> None:
             peers = {
                 str(dtype).removeprefix("torch."): matmul_gflops(args.device, dtype) for dtype in (th.float32, th.bfloat16)
             }
+            ratios_by_round = {key: round_ratios(times, num, den) for key, (_, num, den) in RATIOS.items()}
             entry = {
                 "net_arch": net_arch,
                 "threads": n_threads,
@@ -189,12 +190,9 @@ def main() -> None:
                 "gflops": {name: flops[name] / (1e6 * ms[name]) for name in models},
                 "bare_matmul_gflops": peers,
                 # each ratio: the median over rounds of the round's ratio (the two measured seconds apart)
-                **{key: statistics.median(round_ratios(times, num, den)) for key, (_, num, den) in RATIOS.items()},
+                **{key: statistics.median(by_round) for key, by_round in ratios_by_round.items()},
                 # and its lowest and highest round: how far this machine's speed moved the ratio during the run
-                "ratio_range_over_rounds": {
-                    key: [min(round_ratios(times, num, den)), max(round_ratios(times, num, den))]
-                    for key, (_, num, den) in RATIOS.items()
-                },
+                "ratio_range_over_rounds": {key: [min(by_round), max(by_round)] for key, by_round in ratios_by_round.items()},
             }
             results.append(entry)
             arch = "[" + ", ".join(map(str, net_arch)) + "]"
