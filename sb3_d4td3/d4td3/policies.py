@@ -217,7 +217,8 @@ class D4TD3Policy(TD3Policy):
     def autocast(self) -> Iterator[None]:
         """The context of this policy's forward passes (for ``precision="bf16"``: bfloat16 autocast, and the float32
         output layers' matmuls in bfloat16 with float32 outputs, :func:`~sb3_d4td3.common.precision.float32_matmuls`)."""
-        with autocast(self.precision, self.device), float32_matmuls(self.precision, self.device):
+        device = self.device  # SB3's property walks the parameters: once, not twice
+        with autocast(self.precision, device), float32_matmuls(self.precision, device):
             yield
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
