@@ -22,6 +22,8 @@ REPORT_LABEL = "Report written on"
 # the paper's claim (its title and abstract: the combination learns best); its Table 2 figures are not in
 # ../shared/reference, so only the ordering is compared
 PAPER_ORDER = "d4td3 first, ahead of d4pg and td3 (after about 1e6 updates)"
+#: the L2M curves: each run's test episodes (one per 500 updates) as a trailing mean of this many, so that trends show
+CURVE_SMOOTHING = 10
 # notes kept at the top of a suite's table when it is regenerated (issue 15: the l2m runs predate the new dynamics)
 NOTES = {
     "l2m": (
@@ -166,8 +168,8 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
     table = NOTES.get(suite, "") + (
         f"# Learning comparison: {env_id}{env_note}, the paper's configuration cut to {first['n_updates']} updates\n\n"
         f"{first['n_timesteps']} environment steps (22 envs, 10 updates per 22 steps, nets [512, 512, 256]); the paper "
-        "trained for about 1e6 updates. Experiment 1's curves (a test episode every 500 updates): "
-        f"`learning_{suite}.png`.\n\n## Experiment 2\n\n"
+        "trained for about 1e6 updates. Experiment 1's curves (a test episode every 500 updates; each run drawn as the "
+        f"trailing mean of {CURVE_SMOOTHING} tests): `learning_{suite}.png`.\n\n## Experiment 2\n\n"
         + format_table(per_algo, env_id, len(first["final_episodes"]["rewards"]), first["final_episodes"]["max_steps"], 0)
     )
     table += "\nPer run (seed): its mean over the 50 episodes; across seeds: mean ± std of those run means.\n\n"
@@ -189,7 +191,8 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
             (Path(staged) / r["algo"]).mkdir(exist_ok=True)
             run = run_dir(suite, r["algo"], env_id, r["seed"])
             (Path(staged) / r["algo"] / run.name).symlink_to(run.resolve(), target_is_directory=True)
-        plot_learning_curves(staged, env_id, list(per_algo), RESULTS / f"learning_{suite}.png", "updates", "reward", 1)
+        png = RESULTS / f"learning_{suite}.png"
+        plot_learning_curves(staged, env_id, list(per_algo), png, "updates", "reward", CURVE_SMOOTHING)
     summary = {a: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()} for a, r in per_algo.items()}
     write_results(
         f"learning_{suite}", {"experiment2": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL

@@ -112,7 +112,8 @@ def plot_learning_curves(
         ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.25, linewidth=0)
     ax.set_xlabel("gradient updates" if x == "updates" else "environment steps")
     ax.set_ylabel("test episode reward" if y == "reward" else "test episode steps")
-    ax.set_title(f"{env_id}: test episodes without exploration noise\n(mean ± std over seeds)", fontsize=10)
+    smoothed = f", each run a trailing mean of {smooth} tests" if smooth > 1 else ""
+    ax.set_title(f"{env_id}: test episodes without exploration noise\n(mean ± std over seeds{smoothed})", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
