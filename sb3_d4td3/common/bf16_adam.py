@@ -19,13 +19,14 @@ import torch as th
 
 from sb3_d4td3.common.native import load_library
 
+ABI = 1  #: the version of the kernels' argument lists: csrc/adam_bf16.c's adam_bf16_abi()
 _NATIVE: list = []  # [the compiled kernel's function or None], loaded on first use
 
 
 def _native_kernels() -> tuple | None:
     """(``adam_bf16_step``, ``adam_f32_step``) of the compiled library, or None (:mod:`sb3_d4td3.common.native`)."""
     if not _NATIVE:
-        lib = load_library(Path(__file__).parent, "_adam_bf16")
+        lib = load_library(Path(__file__).parent, "_adam_bf16", ABI)
         kernels = None if lib is None else (lib.adam_bf16_step, lib.adam_f32_step)
         if kernels is not None:
             ptr, flt, int_ = ctypes.c_void_p, ctypes.c_float, ctypes.c_int

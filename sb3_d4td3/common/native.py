@@ -1,7 +1,10 @@
 """Compiled helpers: C libraries built by ``setup.py`` next to their package and called through :mod:`ctypes`.
 
 Each one is optional. Where it is missing (no compiler at install time) or ``SB3_D4TD3_PURE_PYTHON=1`` is set, its
-caller runs its NumPy / PyTorch path, which computes the same values and stays the readable reference.
+caller runs its NumPy / PyTorch path, which computes the same values and stays the readable reference. Each library
+exports ``<name>_abi()``, the version of its argument lists: one that does not return its caller's version (a build
+left from another checkout, or from before the check) is not called, with a warning, so that stale code never runs
+with the wrong arguments.
 """
 
 from __future__ import annotations
@@ -9,10 +12,13 @@ from __future__ import annotations
 import ctypes
 import importlib.machinery
 import os
+import warnings
 from pathlib import Path
 
 #: set to ``1`` to run every pure-Python path (tests of the fallbacks)
 PURE_PYTHON_VAR = "SB3_D4TD3_PURE_PYTHON"
+#: how to build the libraries in place
+BUILD_HINT = "build with `pip install -e . --no-build-isolation --no-deps` (needs a C compiler)"
 
 
 def pure_python() -> bool:
@@ -36,7 +42,33 @@ def find_library(package_dir: str | Path, name: str) -> Path | None:
     return None
 
 
-def load_library(package_dir: str | Path, name: str) -> ctypes.CDLL | None:
-    """The loaded library of :func:`find_library`, or None where that finds none."""
+def abi_mismatch(lib: ctypes.CDLL, name: str, abi: int) -> str | None:
+    """Why ``lib`` is not the build its caller expects, or None when it is.
+
+    :param lib: the loaded library
+    :param name: its name as in :func:`find_library`; it exports ``<name without the leading _>_abi()``
+    :param abi: the version of the argument lists the caller passes
+    :return: None, or the reason (another version, or no version function: a build from before the check)
+    """
+    symbol = f"{name.lstrip('_')}_abi"
+    try:
+        version = getattr(lib, symbol)
+    except AttributeError:
+        return f"it has no {symbol}(), so it predates the version check"
+    version.argtypes, version.restype = [], ctypes.c_int
+    found = version()
+    return None if found == abi else f"its {symbol}() is {found}, this package's is {abi}"
+
+
+def load_library(package_dir: str | Path, name: str, abi: int) -> ctypes.CDLL | None:
+    """The loaded library of :func:`find_library` if it has its caller's ``abi`` (:func:`abi_mismatch`); None where
+    :func:`find_library` finds none, or (with a warning) where it is stale."""
     path = find_library(package_dir, name)
-    return None if path is None else ctypes.CDLL(str(path))
+    if path is None:
+        return None
+    lib = ctypes.CDLL(str(path))
+    reason = abi_mismatch(lib, name, abi)
+    if reason is None:
+        return lib
+    warnings.warn(f"{path} is a stale build ({reason}): not used, its Python fallback runs; {BUILD_HINT}", stacklevel=2)
+    return None

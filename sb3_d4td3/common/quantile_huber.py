@@ -39,13 +39,14 @@ _COLUMN_MASK = (1 << 29) - 1  # float64 mantissa bits below float32 precision
 _BLOCK_ROWS = 64  # rows merged at a time: a block's buffers (~1 MB at P = 202, M = 101) stay in L2
 _CPU_MERGE = True  # False: the binary-search path (used off the CPU) everywhere
 _local = threading.local()
+ABI = 1  #: the version of the kernels' argument lists: csrc/quantile_huber.c's quantile_huber_abi()
 _NATIVE: list = []  # [the compiled kernel's function or None], loaded on first use
 
 
 def _native_kernel():
     """``qh_rho_sums`` of the compiled library, or None (see :mod:`sb3_d4td3.common.native`)."""
     if not _NATIVE:
-        lib = load_library(Path(__file__).parent, "_quantile_huber")
+        lib = load_library(Path(__file__).parent, "_quantile_huber", ABI)
         fn = None if lib is None else lib.qh_rho_sums
         if fn is not None:
             ptr, size = ctypes.c_void_p, ctypes.c_long

@@ -17,6 +17,7 @@ import torch as th
 
 from sb3_d4td3.common.native import load_library
 
+ABI = 1  #: the version of the kernels' argument lists: csrc/soft_update.c's soft_update_abi()
 _NATIVE: list = []  # [{copy dtype, or None for no copy: kernel} or None], loaded on first use
 
 
@@ -24,7 +25,7 @@ def _native_kernels() -> dict[th.dtype | None, Callable[..., None]] | None:
     """The compiled kernels by the copy's dtype (None: the target has no copy), or None
     (:mod:`sb3_d4td3.common.native`)."""
     if not _NATIVE:
-        lib = load_library(Path(__file__).parent, "_soft_update")
+        lib = load_library(Path(__file__).parent, "_soft_update", ABI)
         kernels = None
         if lib is not None:
             kernels = {None: lib.soft_update, th.bfloat16: lib.soft_update_bf16, th.float32: lib.soft_update_f32}

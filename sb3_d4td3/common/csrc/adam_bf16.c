@@ -20,6 +20,10 @@
 
 #include "bf16.h"
 
+/* The version of these kernels' argument lists: the Python side checks it before any call, so that a build left
+ * from another checkout is never called with the wrong arguments. Raise it with every change of them. */
+int adam_bf16_abi(void) { return 1; }
+
 /* Adam's hyperparameters of one step, with the weight-decay and sign terms resolved. */
 typedef struct {
     float sign, l2, decay, beta1, beta2, eps, step_size, inv_bias_correction2_sqrt;

@@ -36,6 +36,10 @@ static long walk(const double *y, long m, long count, double bound) {
     return count;
 }
 
+/* The version of qh_rho_sums's argument list: the Python side checks it before any call, so that a build left from
+ * another checkout is never called with the wrong arguments. Raise it with every change. */
+int quantile_huber_abi(void) { return 1; }
+
 /* loss[r] = scale * sum_i S_ri; grad[r, i] = scale * dS_ri (grad may be NULL). Returns 0, or -1 without memory. */
 int qh_rho_sums(const float *theta, const float *target, const float *tau, long rows, long n_theta, long n_targets,
                 double kappa, double scale, float *loss, float *grad) {

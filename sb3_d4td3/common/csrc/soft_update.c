@@ -15,6 +15,10 @@
 
 #include "bf16.h"
 
+/* The version of these kernels' argument lists: the Python side checks it before any call, so that a build left
+ * from another checkout is never called with the wrong arguments. Raise it with every change of them. */
+int soft_update_abi(void) { return 1; }
+
 /* The new target value of element i. */
 static inline float polyak(const float *restrict param, const float *restrict target, long i, float tau,
                            float one_minus_tau) {

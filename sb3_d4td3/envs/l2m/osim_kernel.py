@@ -16,14 +16,15 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from sb3_d4td3.common.native import PURE_PYTHON_VAR, find_library, pure_python
+from sb3_d4td3.common.native import BUILD_HINT, PURE_PYTHON_VAR, abi_mismatch, find_library, pure_python
 from sb3_d4td3.envs.l2m import osim_dynamics
 
 if TYPE_CHECKING:
     from sb3_d4td3.envs.l2m.osim_sim import OsimSimulator
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-BUILD_HINT = "build it with `pip install -e . --no-build-isolation --no-deps` (needs a C compiler)"
+#: the version of osim_step's arguments and of :class:`_Kernel`: ``csrc/osim_kernel.c``'s ``osim_kernel_abi()``
+ABI = 1
 #: rows of the muscle parameter table: :class:`~.osim_dynamics.ThelenMuscles` attributes (the C ``enum``'s order)
 MUSCLE_PARAMS: tuple[str, ...] = ("fmax", "lopt", "lts", "height", "vmax_l", "tau_a", "tau_d", "kshape", "etoe")
 MUSCLE_PARAMS += ("klin", "kpe_e0", "fpe_den", "af", "flen", "min_lce", "_delta")
@@ -55,7 +56,10 @@ def _load() -> tuple[ctypes.CDLL | None, str]:
     try:
         lib = ctypes.CDLL(str(path))
     except OSError as err:
-        return None, f"the compiled kernel {path} does not load ({err}): rebuild it, {BUILD_HINT}"
+        return None, f"the compiled kernel {path} does not load ({err}): {BUILD_HINT}"
+    stale = abi_mismatch(lib, "_osim_kernel", ABI)
+    if stale is not None:
+        return None, f"the compiled kernel {path} is a stale build ({stale}): {BUILD_HINT}"
     lib.osim_step.restype = ctypes.c_int
     lib.osim_step.argtypes = [ctypes.POINTER(_Kernel), _D, _D, _I, _I, ctypes.c_double, _D, _D]
     return lib, ""

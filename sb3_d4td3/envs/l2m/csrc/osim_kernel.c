@@ -301,6 +301,10 @@ static double now(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* The version of osim_step's argument list and of the Kernel struct: the Python side checks it before any call,
+ * so that a build left from another checkout is never called with the wrong layout. Raise it with every change. */
+int osim_kernel_abi(void) { return 1; }
+
 /* n_substeps physics steps of h under excitation u (nu). state: a, lce, fse, cos_phi, lmt, vmt (nu each), moments
  * (2 n_rows), read and written; foot_force (2 x 3) written. timers (physics, muscles, contact; seconds) are added to
  * when not NULL, split as OsimSimulator._step_profiled's. Returns 0, or -1 (a path table index out of range: NaN). */
