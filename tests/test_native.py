@@ -1,5 +1,6 @@
 """The compiled libraries' version check (:mod:`sb3_d4td3.common.native`): a stale build is never called."""
 
+import ctypes
 import importlib.machinery
 import warnings
 from pathlib import Path
@@ -39,11 +40,9 @@ class _FakeLibrary:
 
 @pytest.mark.parametrize(("module", "name", "abi"), LIBRARIES, ids=[name for _, name, _ in LIBRARIES])
 def test_built_libraries_are_the_version_their_callers_expect(module, name, abi):
-    path = native.find_library(module.__file__.rsplit("/", 1)[0], name)
+    path = native.find_library(Path(module.__file__).parent, name)
     if path is None:
         pytest.skip(f"{name} is not built")
-    import ctypes
-
     assert native.abi_mismatch(ctypes.CDLL(str(path)), name, abi) is None
     assert native.abi_mismatch(ctypes.CDLL(str(path)), name, abi + 1) is not None
 

@@ -440,14 +440,21 @@ def test_fallback_without_the_hook(tmp_path):
     assert bad.returncode != 0 and "train|enjoy|record_video" in bad.stderr
 
 
-def test_sdist_ships_every_kernel_source_and_header(tmp_path):
-    """An install from the sdist compiles the same kernels: each ``csrc`` file and each header it includes is in it."""
+def stage_source(tmp_path: Path, ignore: tuple[str, ...] = ("__pycache__", "*.so")) -> Path:
+    """What the package is built from (the build files, a stand-in README, ``sb3_d4td3/`` without ``ignore``), copied
+    into ``tmp_path / "src"``: a build there leaves the checkout alone."""
     src = tmp_path / "src"
     src.mkdir()
     for name in ["setup.py", "setup.cfg", "pyproject.toml", "MANIFEST.in", "sb3_d4td3_hook.py", "sb3_d4td3_hook.pth"]:
         shutil.copy(ROOT / name, src / name)
     (src / "README.md").write_text("sb3-d4td3\n")
-    shutil.copytree(ROOT / "sb3_d4td3", src / "sb3_d4td3", ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    shutil.copytree(ROOT / "sb3_d4td3", src / "sb3_d4td3", ignore=shutil.ignore_patterns(*ignore))
+    return src
+
+
+def test_sdist_ships_every_kernel_source_and_header(tmp_path):
+    """An install from the sdist compiles the same kernels: each ``csrc`` file and each header it includes is in it."""
+    src = stage_source(tmp_path)
     run(["setup.py", "-q", "sdist", "-d", str(tmp_path / "dist")], src)
     with tarfile.open(next((tmp_path / "dist").glob("sb3_d4td3-*.tar.gz"))) as archive:
         shipped = {name.split("/", 1)[1] for name in archive.getnames() if "/" in name}
@@ -462,13 +469,7 @@ def test_sdist_ships_every_kernel_source_and_header(tmp_path):
 @pytest.mark.slow
 def test_wheel_installs_the_hook(tmp_path):
     """A regular wheel ships the hook at the root of site-packages and it works there (the venv's install is editable)."""
-    src = tmp_path / "src"
-    names = ["setup.py", "setup.cfg", "pyproject.toml", "MANIFEST.in", "sb3_d4td3_hook.py", "sb3_d4td3_hook.pth"]
-    src.mkdir()
-    for name in names:
-        shutil.copy(ROOT / name, src / name)
-    (src / "README.md").write_text("sb3-d4td3\n")
-    shutil.copytree(ROOT / "sb3_d4td3", src / "sb3_d4td3", ignore=shutil.ignore_patterns("__pycache__"))
+    src = stage_source(tmp_path, ignore=("__pycache__",))
     pip = ["-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--quiet", "-w", str(tmp_path / "dist"), str(src)]
     run(pip, tmp_path)
     wheel = next((tmp_path / "dist").glob("sb3_d4td3-*.whl"))
