@@ -18,7 +18,7 @@ OUT = RESULTS / "learning"
 CHECKPOINTS_VAR, CHECKPOINTS_DEFAULT = "SB3_D4TD3_CHECKPOINTS", "~/.cache/sb3_d4td3/learning"
 #: the dynamics of the issue-15 L2M suites (l2m2d, l2m_long): the original's force laws, the env's default
 L2M_DYNAMICS = "osim"
-#: the l2m suite's runs (and their bf16 twins) were made on the MuJoCo dynamics, the default before "osim" walked
+#: the l2m suite's runs were made on the MuJoCo dynamics, the default before "osim" walked
 L2M_OLD_DYNAMICS = "mujoco"
 
 
@@ -140,15 +140,16 @@ SUITES = {
         eval_episodes=10,
         variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
     ),
-    # issue 14: bf16 D4TD3 on the l2m suite's scaled L2M run (20k updates), against its fp32 D4TD3 seeds
-    "l2m_bf16": Suite(
+    # issue 14: bf16 D4TD3 on the l2m2d suite's configuration cut to 30k updates, against the first 30k updates of
+    # l2m2d's fp32 D4TD3 seeds (where two of them have begun to walk)
+    "l2m2d_bf16": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3-bf16",),
-        n_timesteps=55_000,
+        n_timesteps=77_000,  # 11k learning starts + 30k updates / 10 x 22 steps
         checkpoint_freq=11_000,
         test_every_updates=500,
         final_episodes=50,
-        env_kwargs={"dynamics": L2M_OLD_DYNAMICS},
+        env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
         variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
     ),
 }

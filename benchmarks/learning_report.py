@@ -34,14 +34,6 @@ NOTES = {
         "are the default now; the learning issue re-runs these results on them.\n\n"
     ),
 }
-# the bf16 parity runs predate the output layers' matmuls in bfloat16 (issue 14)
-BF16_NOTE = (
-    "> **STALE for the current bf16 numerics.** These runs computed the float32 output layers in plain float32; "
-    '`precision="bf16"` now multiplies them in bfloat16 with float32 sums and outputs '
-    "(`sb3_d4td3.common.precision.float32_matmuls`), so their weights are rounded in the product as every other "
-    "layer's. The parity runs are to be made again on these numerics.\n\n"
-)
-NOTES.update(mujoco_bf16=BF16_NOTE, l2m_bf16=BF16_NOTE)
 
 
 def load(suite: str) -> tuple[list[dict], list[str]]:
@@ -277,7 +269,7 @@ def _write_table(
 ) -> None:
     """``<name>.{md,json}``: the heading, a table of ``rows`` under ``columns`` (text left, numbers right), ``tail``,
     the machine and the runs not finished."""
-    aligns = "|".join("---" if c in ("run", "per seed: reward / steps") else "---:" for c in columns)
+    aligns = "|".join("---" if c == "run" or c.startswith("per seed") else "---:" for c in columns)
     table = heading + f"| {' | '.join(columns)} |\n|{aligns}|\n" + "\n".join(rows) + "\n\n" + tail
     table += _footer(pending, results)
     write_results(name, {"summary": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL)
@@ -316,7 +308,7 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
             f"{low[-1]:.0f} to {high[-1]:.0f}; bf16 finals: {', '.join(f'{v:.0f}' for v in bf16[:, -1])}.\n"
         )
     _plot("learning_bf16", f"{env_id}: D4TD3 bf16 against fp32's seeds", curves, band="d4td3 fp32" if fp32 else None)
-    table = NOTES["mujoco_bf16"] + (
+    table = (
         f"# bf16 parity: D4TD3 on {env_id}, {spec.n_timesteps // 1000}k steps, net [256, 256]\n\n"
         '`precision="bf16"` against the mujoco suite\'s fp32 D4TD3 (same seeds, yml and evaluations: every '
         f"{spec.eval_freq} steps on {spec.eval_episodes} episodes). Curves: `learning_bf16.png` (fp32: min-max band of "
@@ -327,59 +319,96 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
     return summary
 
 
-def l2m_bf16_report(results: list[dict], pending: list[str]) -> dict:
-    """bf16 D4TD3 on the scaled L2M run against the l2m suite's fp32 D4TD3 seeds (issue 14's parity): Experiment 2's
-    run means against the fp32 seeds' min-max, Experiment 1's curves side by side."""
-    from sb3_d4td3.experiments.plot import plot_learning_curves
+def _test_curves(suite: str, runs: list[dict], y: str, last_update: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's Experiment 1 curve (``y`` against updates, at most ``last_update``) as a trailing mean of
+    :data:`CURVE_SMOOTHING` tests, on the first run's updates: the grid and ``(runs, points)``."""
+    from sb3_d4td3.experiments.plot import read_curve, trailing_mean
 
-    spec = SUITES["l2m_bf16"]
+    curves = []
+    for r in runs:
+        curve = read_curve(run_dir(suite, r["algo"], r["env_id"], r["seed"]) / "test_episodes.csv", "updates", y)
+        curve = curve[curve[:, 0] <= last_update]
+        curves.append(np.column_stack([curve[:, 0], trailing_mean(curve[:, 1], CURVE_SMOOTHING)]))
+    grid = curves[0][:, 0]
+    return grid, np.stack([np.interp(grid, c[:, 0], c[:, 1]) for c in curves])
+
+
+def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
+    """bf16 D4TD3's Experiment 1 curves against the min-max band of the l2m2d suite's fp32 D4TD3 seeds over the
+    same updates (issue 14's parity on L2M), each run smoothed as the l2m2d figure draws it; the CPU time per update
+    of both; bf16's own Experiment 2."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = SUITES["l2m2d_bf16"]
     env_id, label = spec.envs[0], spec.algos[0]
-    groups = {"d4td3-fp32": ("l2m", [r for r in load("l2m")[0] if r["algo"] == "d4td3"]), label: ("l2m_bf16", results)}
-    summary: dict = {}
-    rows = []
-    for name, (_, runs) in groups.items():
+    fp32 = [r for r in load("l2m2d")[0] if r["algo"] == "d4td3"]
+    last_update = max(r["n_updates"] for r in results)
+    summary: dict = {"smoothing": CURVE_SMOOTHING, "last_update": last_update}
+    rows, parity = [], "No fp32 D4TD3 run of the l2m2d suite has finished: no band to compare with.\n"
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, y in zip(axes, ("steps", "reward"), strict=True):
+        grid, bf16 = _test_curves("l2m2d_bf16", results, y, last_update)
+        summary[y] = {"updates": grid.tolist(), label: bf16.tolist()}
+        for seed, curve in zip((r["seed"] for r in results), bf16, strict=True):
+            ax.plot(grid, curve, label=f"{label} seed {seed}")
+        if fp32:
+            fp_grid, fp = _test_curves("l2m2d", fp32, y, last_update)
+            fp = np.stack([np.interp(grid, fp_grid, curve) for curve in fp])  # on bf16's tests
+            low, high = fp.min(axis=0), fp.max(axis=0)
+            inside = (bf16 >= low) & (bf16 <= high)  # (bf16 seeds, tests)
+            summary[y].update(fp32=fp.tolist(), inside_per_seed=inside.mean(axis=1).tolist())
+            summary[y].update(inside_all=float(inside.mean()), final_inside=inside[:, -1].tolist())
+            ax.fill_between(grid, low, high, alpha=0.25, label=f"d4td3 fp32 min-max ({len(fp32)} seeds)")
+            per_seed = ", ".join(f"seed {r['seed']}: {f:.0%}" for r, f in zip(results, inside.mean(axis=1), strict=True))
+            line = (
+                f"- {y}: {inside.mean():.0%} of bf16's smoothed tests inside the fp32 band ({per_seed}); at "
+                f"{grid[-1]:.0f} updates bf16 {', '.join(f'{v:.1f}' for v in bf16[:, -1])} against fp32 "
+                f"{low[-1]:.1f} to {high[-1]:.1f} ({int(inside[:, -1].sum())} of {len(results)} inside).\n"
+            )
+            parity = line if parity.startswith("No fp32") else parity + line
+        ax.set(xlabel="gradient updates", ylabel=f"test episode {y}", title=f"{y} (trailing mean of {CURVE_SMOOTHING} tests)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{env_id} (2D, osim): D4TD3 bf16 against the l2m2d suite's fp32 seeds")
+    fig.tight_layout()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    fig.savefig(RESULTS / "learning_l2m2d_bf16.png", dpi=110)
+    plt.close(fig)
+    for name, runs, suite in (("d4td3 fp32 (l2m2d suite)", fp32, "l2m2d"), (label, results, "l2m2d_bf16")):
         if not runs:
             continue
-        rewards = np.array([np.mean(r["final_episodes"]["rewards"]) for r in runs])
-        steps = np.array([np.mean(r["final_episodes"]["steps"]) for r in runs])
-        wall = float(np.mean([r["wall_s"] for r in runs]) / 60)
-        summary[name] = {"seeds": [r["seed"] for r in runs], "reward_run_means": rewards.tolist()}
-        summary[name].update(steps_run_means=steps.tolist(), wall_min_per_run=wall)
-        per_seed = ", ".join(f"seed {r['seed']}: {m:.2f} / {n:.0f}" for r, m, n in zip(runs, rewards, steps, strict=True))
+        final = {y: _test_curves(suite, runs, y, last_update)[1][:, -1] for y in ("steps", "reward")}
+        cpu = [1000 * r["cpu_s"] / r["n_updates"] for r in runs if "cpu_s" in r]  # whole runs: tests, Experiment 2
+        summary[name] = {"seeds": [r["seed"] for r in runs], "cpu_s_per_1k_updates": cpu}
+        per_seed = ", ".join(
+            f"{r['seed']}: {s:.0f} / {w:.1f}" for r, s, w in zip(runs, final["steps"], final["reward"], strict=True)
+        )
         rows.append(
-            f"| {name} | {len(runs)} | {rewards.mean():.2f} ± {rewards.std():.2f} | {steps.mean():.1f} ± {steps.std():.1f} "
-            f"| {per_seed} | {wall:.0f} |"
+            f"| {name} | {len(runs)} | {final['steps'].mean():.0f} ± {final['steps'].std():.0f} | "
+            f"{final['reward'].mean():.1f} ± {final['reward'].std():.1f} | {per_seed} | "
+            f"{np.mean(cpu) if cpu else float('nan'):.1f} |"
         )
-    parity = "The fp32 runs of the l2m suite or the bf16 runs are missing: no comparison yet.\n"
-    if "d4td3-fp32" in summary and label in summary:
-        fp, bf = summary["d4td3-fp32"], summary[label]
-        inside = {
-            key: [bool(min(fp[key]) <= v <= max(fp[key])) for v in bf[key]] for key in ("reward_run_means", "steps_run_means")
-        }
-        summary["inside"] = inside
-        parity = (
-            "bf16 run means inside the fp32 seeds' min-max: reward "
-            f"{sum(inside['reward_run_means'])} of {len(bf['seeds'])} (fp32 {min(fp['reward_run_means']):.2f} to "
-            f"{max(fp['reward_run_means']):.2f}), steps {sum(inside['steps_run_means'])} of {len(bf['seeds'])} "
-            f"(fp32 {min(fp['steps_run_means']):.1f} to {max(fp['steps_run_means']):.1f}).\n"
-        )
-    with tempfile.TemporaryDirectory() as staged:  # both suites' finished runs under one folder, one label each
-        for name, (suite, runs) in groups.items():
-            for r in runs:
-                (Path(staged) / name).mkdir(exist_ok=True)
-                run = run_dir(suite, r["algo"], env_id, r["seed"])
-                (Path(staged) / name / run.name).symlink_to(run.resolve(), target_is_directory=True)
-        labels = [name for name, (_, runs) in groups.items() if runs]
-        plot_learning_curves(staged, env_id, labels, RESULTS / "learning_l2m_bf16.png", "updates", "reward", 1)
-    table = NOTES["l2m_bf16"] + (
-        f"# bf16 parity: D4TD3 on {env_id}, the l2m suite's scaled run ({results[0]['n_updates']} updates)\n\n"
-        '`precision="bf16"` against the l2m suite\'s fp32 D4TD3 (same yml, seeds and budget: 22 envs, nets [512, 512, '
-        "256], 10 updates per 22 steps; both on `dynamics='mujoco'`, the l2m suite's). Experiment 2: 50 fixed-seed "
-        "episodes of at most 2500 steps per run; Experiment "
-        "1's curves: `learning_l2m_bf16.png`.\n\n"
+    bf16_steps = np.array([np.mean(r["final_episodes"]["steps"]) for r in results])
+    bf16_rewards = np.array([np.mean(r["final_episodes"]["rewards"]) for r in results])
+    summary[label]["experiment2"] = {"steps_run_means": bf16_steps.tolist(), "reward_run_means": bf16_rewards.tolist()}
+    tail = parity + (
+        f"\nbf16's Experiment 2 at {last_update} updates (50 fixed-seed episodes of at most 2500 steps): mean steps "
+        f"{bf16_steps.mean():.1f} (per seed {', '.join(f'{v:.1f}' for v in bf16_steps)}), reward {bf16_rewards.mean():.2f}. "
+        "fp32's Experiment 2 was made at 100k updates only, so it has no peer here.\n"
     )
-    columns = ("run", "seeds", "reward (mean ± std of run means)", "steps", "per seed: reward / steps", "wall-clock min/run")
-    _write_table("learning_l2m_bf16", table, columns, rows, parity, summary, results, pending)
+    table = (
+        f"# bf16 parity: D4TD3 on {env_id}, the l2m2d suite's configuration cut to {last_update} updates\n\n"
+        '`precision="bf16"` (22 envs, nets [512, 512, 256], 10 updates per 22 steps, `model="2D"`, `dynamics="osim"`) '
+        "against the first updates of the l2m2d suite's fp32 D4TD3 seeds (same yml, seeds and tests: one test episode "
+        f"every 500 updates). Each run is the trailing mean of {CURVE_SMOOTHING} tests, as in `learning_l2m2d.png`; the "
+        "values below are that mean at the last bf16 test. Curves: `learning_l2m2d_bf16.png`. CPU time per 1k updates "
+        "is each whole run's (its env steps, tests and Experiment 2 included).\n\n"
+    )
+    columns = ("run", "seeds", "steps, last tests", "reward, last tests", "per seed: steps / reward", "CPU s per 1k updates")
+    _write_table("learning_l2m2d_bf16", table, columns, rows, tail, summary, results, pending)
     return summary
 
 
@@ -390,7 +419,7 @@ REPORTS = {
     "l2m_long": lambda results, pending: l2m_report(results, pending, "l2m_long"),
     "ablation": ablation_report,
     "mujoco_bf16": bf16_report,
-    "l2m_bf16": l2m_bf16_report,
+    "l2m2d_bf16": l2m2d_bf16_report,
 }
 
 

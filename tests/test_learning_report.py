@@ -135,24 +135,34 @@ def test_suites_without_finished_runs_are_skipped(folders, capsys):
     assert not folders[1].exists() or not list(folders[1].glob("learning_*"))
 
 
-def test_l2m_bf16_run_means_against_the_fp32_seeds_min_max(folders):
-    env, fields = "L2MWalkAround-v0", {"n_timesteps": 55_000, "n_updates": 20_000}
-    for seed, (rewards, steps) in enumerate((([8.0, 10.0], [90, 110]), ([6.0, 6.0], [80, 80]))):  # fp32: 9 / 100, 6 / 80
-        _finish("l2m", "d4td3", env, seed, final_episodes={"rewards": rewards, "steps": steps, "max_steps": 2500}, **fields)
-    for seed, (rewards, steps) in enumerate((([7.0, 7.0], [85, 95]), ([12.0, 12.0], [70, 70]))):  # bf16: 7 / 90, 12 / 70
-        _finish(
-            "l2m_bf16",
-            "d4td3-bf16",
-            env,
-            seed,
-            final_episodes={"rewards": rewards, "steps": steps, "max_steps": 2500},
-            **fields,
-        )
+def _tests(folder, steps: list[float]) -> None:
+    """Experiment 1's CSV: one test every 500 updates with these steps (reward = steps / 10)."""
+    rows = ["updates,reward,steps,timesteps"] + [f"{500 * i},{v / 10},{v},{22 * i}" for i, v in enumerate(steps)]
+    (folder / "test_episodes.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_l2m2d_bf16_curves_against_the_fp32_seeds_band(folders, monkeypatch):
+    monkeypatch.setattr(learning_report, "CURVE_SMOOTHING", 2)
+    env, episodes = "L2MWalkAround-v0", {"rewards": [5.0, 7.0], "steps": [100, 140], "max_steps": 2500}
+    fp32 = {0: [100, 100, 100, 100, 900], 1: [100, 300, 300, 300, 900]}  # fp32 runs 100k updates; tests past 1500 cut
+    for seed, steps in fp32.items():
+        _finish("l2m2d", "d4td3", env, seed, n_timesteps=231_000, n_updates=100_000, cpu_s=2000.0, final_episodes=episodes)
+        _tests(learning_config.run_dir("l2m2d", "d4td3", env, seed), steps)
+    for seed, steps in {0: [100, 200, 200, 200], 1: [100, 300, 500, 500]}.items():
+        _finish("l2m2d_bf16", "d4td3-bf16", env, seed, n_timesteps=3300, n_updates=1500, cpu_s=15.0, final_episodes=episodes)
+        _tests(learning_config.run_dir("l2m2d_bf16", "d4td3-bf16", env, seed), steps)
     learning_report.main()
-    table = (folders[1] / "learning_l2m_bf16.md").read_text()
-    assert "| d4td3-fp32 | 2 | 7.50 ± 1.50 | 90.0 ± 10.0 | seed 0: 9.00 / 100, seed 1: 6.00 / 80 | 10 |" in table
-    assert "| d4td3-bf16 | 2 | 9.50 ± 2.50 | 80.0 ± 10.0 | seed 0: 7.00 / 90, seed 1: 12.00 / 70 | 10 |" in table
-    assert "reward 1 of 2 (fp32 6.00 to 9.00), steps 1 of 2 (fp32 80.0 to 100.0)" in table
-    summary = json.loads((folders[1] / "learning_l2m_bf16.json").read_text())["summary"]
-    assert summary["inside"] == {"reward_run_means": [True, False], "steps_run_means": [True, False]}
-    assert (folders[1] / "learning_l2m_bf16.png").is_file() and "seed 2 (not finished)" in table
+    # trailing means of 2 at 0, 500, 1000, 1500 updates: fp32 [100] * 4 and [100, 200, 300, 300] (band: between them);
+    # bf16 [100, 150, 200, 200] (inside 4 of 4) and [100, 200, 400, 500] (inside 2 of 4)
+    table = (folders[1] / "learning_l2m2d_bf16.md").read_text()
+    assert "| d4td3 fp32 (l2m2d suite) | 2 | 200 ± 100 | 20.0 ± 10.0 | 0: 100 / 10.0, 1: 300 / 30.0 | 20.0 |" in table
+    assert "| d4td3-bf16 | 2 | 350 ± 150 | 35.0 ± 15.0 | 0: 200 / 20.0, 1: 500 / 50.0 | 10.0 |" in table
+    assert "- steps: 75% of bf16's smoothed tests inside the fp32 band (seed 0: 100%, seed 1: 50%)" in table
+    assert "at 1500 updates bf16 200.0, 500.0 against fp32 100.0 to 300.0 (1 of 2 inside)" in table
+    summary = json.loads((folders[1] / "learning_l2m2d_bf16.json").read_text())["summary"]
+    assert summary["steps"]["fp32"] == [[100.0] * 4, [100.0, 200.0, 300.0, 300.0]]
+    assert summary["reward"]["final_inside"] == [True, False] and summary["d4td3-bf16"]["experiment2"]["steps_run_means"] == [
+        120.0,
+        120.0,
+    ]
+    assert (folders[1] / "learning_l2m2d_bf16.png").is_file() and "seed 2 (not finished)" in table

@@ -156,6 +156,7 @@ def test_the_ablation_variants_and_bf16_pass_their_kwargs():
     env.close()
     # the existing suites are built as before
     assert SUITES["mujoco"].model_kwargs("d4td3") == {"net_arch": [256, 256]}
-    # the l2m suite (and its bf16 twin) stay on the dynamics of their first runs; the issue-15 suites on the default
-    assert SUITES["l2m"].env_kwargs == SUITES["l2m_bf16"].env_kwargs == {"dynamics": "mujoco"}
+    # the l2m suite stays on the dynamics of its first runs; the issue-15 suites and l2m2d's bf16 twin on the default
+    assert SUITES["l2m"].env_kwargs == {"dynamics": "mujoco"}
     assert SUITES["l2m2d"].env_kwargs["dynamics"] == SUITES["l2m_long"].env_kwargs["dynamics"] == "osim"
+    assert SUITES["l2m2d_bf16"].env_kwargs == SUITES["l2m2d"].env_kwargs

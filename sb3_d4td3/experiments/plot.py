@@ -12,7 +12,7 @@ from sb3_d4td3.experiments.runs import COLUMNS, FILENAME, find_runs
 X_COLUMNS = ("updates", "timesteps")
 
 
-def _read_curve(path: Path, x: str, y: str) -> np.ndarray | None:
+def read_curve(path: Path, x: str, y: str) -> np.ndarray | None:
     """``(n, 2)`` array of (x, y) rows of one run's CSV, sorted by x; None if it has no rows."""
     with open(path, newline="") as file:
         rows = list(csv.DictReader(file))
@@ -43,13 +43,26 @@ def load_learning_curves(
         raise ValueError(f"y must be 'reward' or 'steps', got {y!r}")
     curves: dict[str, list[np.ndarray]] = {}
     for algo, runs in find_runs(folder, env_id, algos).items():
-        read = [_read_curve(run / FILENAME, x, y) for run in runs if (run / FILENAME).is_file()]
+        read = [read_curve(run / FILENAME, x, y) for run in runs if (run / FILENAME).is_file()]
         found = [curve for curve in read if curve is not None]
         if found:
             curves[algo] = found
     if not curves:
         raise ValueError(f"folder: no {FILENAME} of {env_id} in {folder} (train with TestEpisodeCallback)")
     return curves
+
+
+def trailing_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """Each point's mean with the ``window - 1`` points before it (fewer at the start), so that a point only uses
+    earlier tests; ``y`` itself when ``window`` is 1 or longer than ``y``.
+
+    :param y: one run's values, in order
+    :param window: number of points averaged
+    """
+    if window <= 1 or len(y) < window:
+        return y
+    head = np.cumsum(y[: window - 1]) / np.arange(1, window)
+    return np.concatenate([head, np.convolve(y, np.ones(window) / window, "valid")])
 
 
 def mean_band(curves: list[np.ndarray], smooth: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -61,14 +74,7 @@ def mean_band(curves: list[np.ndarray], smooth: int = 1) -> tuple[np.ndarray, np
     """
     if smooth < 1:
         raise ValueError(f"smooth must be an integer >= 1, got {smooth!r}")
-    ys = []
-    for curve in curves:
-        y = curve[:, 1]
-        if smooth > 1 and len(y) >= smooth:  # trailing window, so that a point only uses earlier tests
-            y = np.concatenate(
-                [np.cumsum(y[: smooth - 1]) / np.arange(1, smooth), np.convolve(y, np.ones(smooth) / smooth, "valid")]
-            )
-        ys.append(y)
+    ys = [trailing_mean(curve[:, 1], smooth) for curve in curves]
     low, high = max(c[0, 0] for c in curves), min(c[-1, 0] for c in curves)
     grid = np.unique(np.concatenate([c[:, 0] for c in curves]))
     grid = grid[(grid >= low) & (grid <= high)]
