@@ -76,6 +76,21 @@ def test_load_library_refuses_a_stale_build_with_a_warning(tmp_path, fake_build)
             assert native.load_library(tmp_path, "_lib", 1) is None
 
 
+def test_a_library_file_that_does_not_load_is_refused_with_a_warning(tmp_path, monkeypatch):
+    monkeypatch.delenv(native.PURE_PYTHON_VAR, raising=False)
+    (tmp_path / f"_lib{importlib.machinery.EXTENSION_SUFFIXES[0]}").write_bytes(b"not a shared library")
+    lib, reason = native.open_library(tmp_path, "_lib", 1)
+    assert lib is None and "does not load" in reason and reason.endswith(native.BUILD_HINT)
+    with pytest.warns(UserWarning, match="does not load.*its Python fallback runs"):
+        assert native.load_library(tmp_path, "_lib", 1) is None
+    with warnings.catch_warnings():  # not built at all: the fallback, silently
+        warnings.simplefilter("error")
+        assert native.load_library(tmp_path, "_other", 1) is None
+    assert "_other is not built" in native.open_library(tmp_path, "_other", 1)[1]
+    monkeypatch.setenv(native.PURE_PYTHON_VAR, "1")
+    assert native.open_library(tmp_path, "_lib", 1) == (None, f"{native.PURE_PYTHON_VAR} is set")
+
+
 def test_a_stale_soft_update_kernel_falls_back_to_torch(fake_build, monkeypatch):
     import torch as th
     from stable_baselines3.common.utils import polyak_update

@@ -60,15 +60,33 @@ def abi_mismatch(lib: ctypes.CDLL, name: str, abi: int) -> str | None:
     return None if found == abi else f"its {symbol}() is {found}, this package's is {abi}"
 
 
-def load_library(package_dir: str | Path, name: str, abi: int) -> ctypes.CDLL | None:
-    """The loaded library of :func:`find_library` if it has its caller's ``abi`` (:func:`abi_mismatch`); None where
-    :func:`find_library` finds none, or (with a warning) where it is stale."""
+def open_library(package_dir: str | Path, name: str, abi: int) -> tuple[ctypes.CDLL | None, str]:
+    """The library of :func:`find_library`, loaded and of its caller's ``abi`` (:func:`abi_mismatch`), or why not.
+
+    :param package_dir: the folder of the package that ships it
+    :param name: its file name without the platform suffix
+    :param abi: the version of the argument lists the caller passes
+    :return: ``(library, "")``, or ``(None, reason)``: :data:`PURE_PYTHON_VAR` set, not built, not loadable (a
+        broken or foreign file) or stale; the last two end with :data:`BUILD_HINT`
+    """
     path = find_library(package_dir, name)
     if path is None:
-        return None
-    lib = ctypes.CDLL(str(path))
-    reason = abi_mismatch(lib, name, abi)
-    if reason is None:
-        return lib
-    warnings.warn(f"{path} is a stale build ({reason}): not used, its Python fallback runs; {BUILD_HINT}", stacklevel=2)
-    return None
+        return None, f"{PURE_PYTHON_VAR} is set" if pure_python() else f"{name} is not built in {package_dir}: {BUILD_HINT}"
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError as err:
+        return None, f"{path} does not load ({err}): {BUILD_HINT}"
+    stale = abi_mismatch(lib, name, abi)
+    if stale is not None:
+        return None, f"{path} is a stale build ({stale}): {BUILD_HINT}"
+    return lib, ""
+
+
+def load_library(package_dir: str | Path, name: str, abi: int) -> ctypes.CDLL | None:
+    """The library of :func:`open_library`, or None: silently where it is not built (or
+    :data:`PURE_PYTHON_VAR` is set), with a warning where a built file does not load or is stale; its caller then
+    runs its Python path."""
+    lib, reason = open_library(package_dir, name, abi)
+    if lib is None and find_library(package_dir, name) is not None:
+        warnings.warn(f"{reason}; not used, its Python fallback runs", stacklevel=2)
+    return lib

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from sb3_d4td3.common.native import BUILD_HINT, PURE_PYTHON_VAR, abi_mismatch, find_library, pure_python
+from sb3_d4td3.common.native import open_library
 from sb3_d4td3.envs.l2m import osim_dynamics
 
 if TYPE_CHECKING:
@@ -48,18 +48,9 @@ class _Kernel(ctypes.Structure):
 
 
 def _load() -> tuple[ctypes.CDLL | None, str]:
-    path = find_library(HERE, "_osim_kernel")
-    if path is None:
-        if pure_python():
-            return None, f"{PURE_PYTHON_VAR} is set"
-        return None, f"the compiled kernel (_osim_kernel) is not in {HERE}: {BUILD_HINT}"
-    try:
-        lib = ctypes.CDLL(str(path))
-    except OSError as err:
-        return None, f"the compiled kernel {path} does not load ({err}): {BUILD_HINT}"
-    stale = abi_mismatch(lib, "_osim_kernel", ABI)
-    if stale is not None:
-        return None, f"the compiled kernel {path} is a stale build ({stale}): {BUILD_HINT}"
+    lib, reason = open_library(HERE, "_osim_kernel", ABI)
+    if lib is None:
+        return None, f"the compiled kernel: {reason}"
     lib.osim_step.restype = ctypes.c_int
     lib.osim_step.argtypes = [ctypes.POINTER(_Kernel), _D, _D, _I, _I, ctypes.c_double, _D, _D]
     return lib, ""
