@@ -161,8 +161,6 @@ def test_l2m2d_bf16_curves_against_the_fp32_seeds_band(folders, monkeypatch):
     assert "at 1500 updates bf16 200.0, 500.0 against fp32 100.0 to 300.0 (1 of 2 inside)" in table
     summary = json.loads((folders[1] / "learning_l2m2d_bf16.json").read_text())["summary"]
     assert summary["steps"]["fp32"] == [[100.0] * 4, [100.0, 200.0, 300.0, 300.0]]
-    assert summary["reward"]["final_inside"] == [True, False] and summary["d4td3-bf16"]["experiment2"]["steps_run_means"] == [
-        120.0,
-        120.0,
-    ]
+    assert summary["reward"]["final_inside"] == [True, False]
+    assert summary["d4td3-bf16"]["experiment2"]["steps_run_means"] == [120.0, 120.0]
     assert (folders[1] / "learning_l2m2d_bf16.png").is_file() and "seed 2 (not finished)" in table
