@@ -1,10 +1,10 @@
-"""benchmarks.learning_report: the tables' numbers, recomputed by hand from made-up finished runs."""
+"""benchmarks.learning_report (and learning_parity): the tables' numbers, recomputed by hand from made-up finished runs."""
 
 import json
 
 import pytest
 
-from benchmarks import common, learning_config, learning_report
+from benchmarks import common, learning_config, learning_parity, learning_report
 from sb3_d4td3.experiments import plot
 
 
@@ -12,7 +12,6 @@ from sb3_d4td3.experiments import plot
 def folders(tmp_path, monkeypatch):
     out, results = tmp_path / "learning", tmp_path / "results"
     monkeypatch.setattr(learning_config, "OUT", out)
-    monkeypatch.setattr(learning_report, "RESULTS", results)
     monkeypatch.setattr(common, "RESULTS", results)
     return out, results
 
@@ -142,7 +141,7 @@ def _tests(folder, steps: list[float]) -> None:
 
 
 def test_l2m2d_bf16_curves_against_the_fp32_seeds_band(folders, monkeypatch):
-    monkeypatch.setattr(learning_report, "CURVE_SMOOTHING", 2)
+    monkeypatch.setattr(learning_parity, "CURVE_SMOOTHING", 2)
     env, episodes = "L2MWalkAround-v0", {"rewards": [5.0, 7.0], "steps": [100, 140], "max_steps": 2500}
     fp32 = {0: [100, 100, 100, 100, 900], 1: [100, 300, 300, 300, 900]}  # fp32 runs 100k updates; tests past 1500 cut
     for seed, steps in fp32.items():

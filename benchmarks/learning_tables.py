@@ -1,0 +1,118 @@
+"""What the learning reports share: the finished runs of a suite, their footer (the machine and versions of the runs),
+evaluation curves and rows, Experiment 1's smoothed test curves, and tables written with their machine.
+
+The reports themselves: :mod:`benchmarks.learning_report` (the comparisons) and :mod:`benchmarks.learning_parity`
+(bf16 against fp32). Figures go to ``benchmarks.common.RESULTS`` (read at each call, so that tests can move it).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from benchmarks import common
+from benchmarks.learning_config import SUITES, run_dir
+
+#: the footer of a report: the machine that wrote it, beside the runs' own (:func:`runs_machine`)
+REPORT_LABEL = "Report written on"
+#: the L2M curves: each run's test episodes (one per 500 updates) as a trailing mean of this many, so that trends show
+CURVE_SMOOTHING = 10
+
+
+def load(suite: str) -> tuple[list[dict], list[str]]:
+    """Finished results of a suite, and the names of the runs that are not finished (with their state)."""
+    done, pending = [], []
+    spec = SUITES[suite]
+    for env_id in spec.envs:
+        for algo in spec.algos:
+            for seed in spec.seeds:
+                folder = run_dir(suite, algo, env_id, seed)
+                if (folder / "result.json").is_file():
+                    done.append(json.loads((folder / "result.json").read_text()))
+                else:
+                    state = "failed" if (folder / "error.txt").is_file() else "not finished"
+                    pending.append(f"{algo} {env_id} seed {seed} ({state})")
+    return done, pending
+
+
+def footer(pending: list[str], results: list[dict]) -> str:
+    """The runs not finished yet, how the runs shared the machine, and the machine and versions they ran on."""
+    text = "\nNot finished yet: " + "; ".join(pending) + ".\n" if pending else ""
+    text += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    return text + runs_machine(results)
+
+
+def runs_machine(results: list[dict]) -> str:
+    """The machine, package versions and dates of the runs themselves (from each result's ``machine``), not of the
+    report: a report regenerated later on a newer install must not restate its runs' versions."""
+    machines = [r["machine"] for r in results if r.get("machine")]
+    if not machines:
+        return ""
+
+    def values(get) -> str:
+        return " / ".join(sorted({str(get(m)) for m in machines}))
+
+    versions = "; ".join(
+        f"{name} {values(lambda m, name=name: m.get('versions', {}).get(name, '?'))}"
+        for name in ("torch", "stable_baselines3", "mujoco", "sb3-d4td3")
+    )
+    dates = sorted(m.get("date", "?") for m in machines)
+    return (
+        f"\nRuns made on: {values(lambda m: m.get('cpu'))}, {values(lambda m: m.get('cores'))} cores; {versions}; "
+        f"{dates[0]} to {dates[-1]}.\n"
+    )
+
+
+def eval_curves(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluation steps and the per-seed curves (mean over each evaluation's episodes), shape (seeds, evals)."""
+    return np.array(runs[0]["evals"]["timesteps"]), np.array([np.mean(r["evals"]["results"], axis=1) for r in runs])
+
+
+def plot_evals(name: str, title: str, curves: dict[str, tuple[np.ndarray, np.ndarray]], band: str | None = None) -> None:
+    """Mean ± std of each label's seeds (``band``: that label's min-max instead, each other seed its own line)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, (steps, values) in curves.items():
+        if label == band:
+            ax.fill_between(steps, values.min(axis=0), values.max(axis=0), alpha=0.25, label=f"{label} min-max")
+        elif band is not None:
+            for i, curve in enumerate(values):
+                ax.plot(steps, curve, label=f"{label} (run {i + 1})")
+        else:
+            ax.plot(steps, values.mean(axis=0), label=f"{label} ({len(values)} seeds)")
+            ax.fill_between(
+                steps, values.mean(axis=0) - values.std(axis=0), values.mean(axis=0) + values.std(axis=0), alpha=0.15
+            )
+    ax.set(title=title, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
+    ax.grid(alpha=0.3)
+    if ax.lines or ax.collections:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    common.RESULTS.mkdir(parents=True, exist_ok=True)
+    fig.savefig(common.RESULTS / f"{name}.png", dpi=110)
+    plt.close(fig)
+
+
+def eval_row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dict]:
+    final, wall = values[:, -1], np.mean([r["wall_s"] for r in runs]) / 60
+    spread = f" ± {final.std():.0f}" if len(runs) > 1 else " (1 seed)"
+    row = f"| {label} | {len(runs)} | {final.mean():.0f}{spread} | {values.mean():.0f} | {wall:.0f} |"
+    summary = {"seeds": [r["seed"] for r in runs], "final_mean": float(final.mean()), "final_std": float(final.std())}
+    summary.update(final_per_seed=final.tolist(), mean_over_evals=float(values.mean()), wall_min_per_run=float(wall))
+    return row, summary
+
+
+def write_table(
+    name: str, heading: str, columns: tuple[str, ...], rows: list[str], tail: str, summary: dict, results: list, pending: list
+) -> None:
+    """``<name>.{md,json}``: the heading, a table of ``rows`` under ``columns`` (text left, numbers right), ``tail``,
+    the machine and the runs not finished."""
+    aligns = "|".join("---" if c == "run" or c.startswith("per seed") else "---:" for c in columns)
+    table = heading + f"| {' | '.join(columns)} |\n|{aligns}|\n" + "\n".join(rows) + "\n\n" + tail
+    table += footer(pending, results)
+    common.write_results(name, {"summary": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL)
