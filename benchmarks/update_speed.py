@@ -154,6 +154,9 @@ def main() -> None:
         "--clock", choices=("wall", "cpu"), default="wall", help="wall time, or process CPU time (for a busy machine)"
     )
     parser.add_argument("--note", default="", help="said after the load average (e.g. what was paused meanwhile)")
+    parser.add_argument(
+        "--name", default="", help="result file name (default: update_speed, or update_speed_<device type> off the CPU)"
+    )
     args = parser.parse_args()
     assert args.steps % 2 == 0, "--steps must be even (policy_delay=2)"
     archs = [[int(n) for n in arch.split(",")] for arch in args.archs.split(";")]
@@ -228,7 +231,7 @@ def main() -> None:
     )
     settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds}
     settings.update(device=args.device, clock=args.clock, load_average_1min_before_after=load, note=args.note)
-    name = "update_speed" if args.device == "cpu" else f"update_speed_{th.device(args.device).type}"
+    name = args.name or ("update_speed" if args.device == "cpu" else f"update_speed_{th.device(args.device).type}")
     write_results(name, {"settings": settings, "results": results}, header + "\n".join(rows) + rates_table)
 
 
