@@ -16,7 +16,17 @@ from benchmarks.learning_config import SUITES, run_dir
 from benchmarks.learning_tables import CURVE_SMOOTHING, eval_curves, eval_row, load, plot_evals, write_table
 
 
-def testeval_curves(suite: str, runs: list[dict], y: str, last_update: float) -> tuple[np.ndarray, np.ndarray]:
+def chance_inside(n_fp32: int) -> str:
+    """The yardstick for "inside the fp32 seeds' min-max": a run drawn from the same distribution as ``n_fp32``
+    runs falls between their lowest and highest with probability (n - 1) / (n + 1) (each of the n + 1 ranks is
+    equally likely for the new run)."""
+    return (
+        f"For scale: a run from the same distribution as the {n_fp32} fp32 seeds would fall inside their min-max with "
+        f"probability (n - 1) / (n + 1) = {(n_fp32 - 1) / (n_fp32 + 1):.0%}.\n"
+    )
+
+
+def experiment1_curves(suite: str, runs: list[dict], y: str, last_update: float) -> tuple[np.ndarray, np.ndarray]:
     """Each run's Experiment 1 curve (``y`` against updates, at most ``last_update``) as a trailing mean of
     :data:`CURVE_SMOOTHING` tests, on the first run's updates: the grid and ``(runs, points)``."""
     from sb3_d4td3.experiments.plot import read_curve, trailing_mean
@@ -60,8 +70,8 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
         parity = (
             f"bf16 evaluations inside the fp32 seeds' min-max band: {inside.mean():.0%} ({per_seed}); final "
             f"evaluations all inside: {'yes' if summary['final_inside'] else 'no'}. fp32 band at the end: "
-            f"{low[-1]:.0f} to {high[-1]:.0f}; bf16 finals: {', '.join(f'{v:.0f}' for v in bf16[:, -1])}.\n"
-        )
+            f"{low[-1]:.0f} to {high[-1]:.0f}; bf16 finals: {', '.join(f'{v:.0f}' for v in bf16[:, -1])}.\n\n"
+        ) + chance_inside(len(fp32))
     plot_evals("learning_bf16", f"{env_id}: D4TD3 bf16 against fp32's seeds", curves, band="d4td3 fp32" if fp32 else None)
     table = (
         f"# bf16 parity: D4TD3 on {env_id}, {spec.n_timesteps // 1000}k steps, net [256, 256]\n\n"
@@ -91,12 +101,12 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
     rows, parity = [], "No fp32 D4TD3 run of the l2m2d suite has finished: no band to compare with.\n"
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for ax, y in zip(axes, ("steps", "reward"), strict=True):
-        grid, bf16 = testeval_curves("l2m2d_bf16", results, y, last_update)
+        grid, bf16 = experiment1_curves("l2m2d_bf16", results, y, last_update)
         summary[y] = {"updates": grid.tolist(), label: bf16.tolist()}
         for seed, curve in zip((r["seed"] for r in results), bf16, strict=True):
             ax.plot(grid, curve, label=f"{label} seed {seed}")
         if fp32:
-            fp_grid, fp = testeval_curves("l2m2d", fp32, y, last_update)
+            fp_grid, fp = experiment1_curves("l2m2d", fp32, y, last_update)
             fp = np.stack([np.interp(grid, fp_grid, curve) for curve in fp])  # on bf16's tests
             low, high = fp.min(axis=0), fp.max(axis=0)
             inside = (bf16 >= low) & (bf16 <= high)  # (bf16 seeds, tests)
@@ -121,7 +131,7 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
     for name, runs, suite in (("d4td3 fp32 (l2m2d suite)", fp32, "l2m2d"), (label, results, "l2m2d_bf16")):
         if not runs:
             continue
-        final = {y: testeval_curves(suite, runs, y, last_update)[1][:, -1] for y in ("steps", "reward")}
+        final = {y: experiment1_curves(suite, runs, y, last_update)[1][:, -1] for y in ("steps", "reward")}
         cpu = [1000 * r["cpu_s"] / r["n_updates"] for r in runs if "cpu_s" in r]  # whole runs: tests, Experiment 2
         summary[name] = {"seeds": [r["seed"] for r in runs], "cpu_s_per_1k_updates": cpu}
         per_seed = ", ".join(
@@ -135,10 +145,15 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
     bf16_steps = np.array([np.mean(r["final_episodes"]["steps"]) for r in results])
     bf16_rewards = np.array([np.mean(r["final_episodes"]["rewards"]) for r in results])
     summary[label]["experiment2"] = {"steps_run_means": bf16_steps.tolist(), "reward_run_means": bf16_rewards.tolist()}
-    tail = parity + (
-        f"\nbf16's Experiment 2 at {last_update} updates (50 fixed-seed episodes of at most 2500 steps): mean steps "
-        f"{bf16_steps.mean():.1f} (per seed {', '.join(f'{v:.1f}' for v in bf16_steps)}), reward {bf16_rewards.mean():.2f}. "
-        "fp32's Experiment 2 was made at 100k updates only, so it has no peer here.\n"
+    tail = (
+        parity
+        + ("\n" + chance_inside(len(fp32)) if fp32 else "")
+        + (
+            f"\nbf16's Experiment 2 at {last_update} updates (50 fixed-seed episodes of at most 2500 steps): mean steps "
+            f"{bf16_steps.mean():.1f} (per seed {', '.join(f'{v:.1f}' for v in bf16_steps)}), reward "
+            f"{bf16_rewards.mean():.2f}. "
+            "fp32's Experiment 2 was made at 100k updates only, so it has no peer here.\n"
+        )
     )
     table = (
         f"# bf16 parity: D4TD3 on {env_id}, the l2m2d suite's configuration cut to {last_update} updates\n\n"

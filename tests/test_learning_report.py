@@ -122,6 +122,10 @@ def test_bf16_curves_against_the_fp32_seeds_band(folders):
     assert "| d4td3-bf16 | 2 | 500 ± 100 | 250 | 10 |" in table
     assert "inside the fp32 seeds' min-max band: 75% (seed 0: 100%, seed 1: 50%)" in table
     assert "final evaluations all inside: no. fp32 band at the end: 300 to 500; bf16 finals: 400, 600." in table
+    assert (
+        "same distribution as the 2 fp32 seeds would fall inside their min-max with probability (n - 1) / (n + 1) = 33%"
+        in table
+    )
     summary = json.loads((folders[1] / "learning_bf16.json").read_text())["summary"]
     assert summary["band"]["fp32_min"] == [1.0, 300.0] and summary["band"]["fp32_max"] == [1.0, 500.0]
     assert (folders[1] / "learning_bf16.png").is_file() and "seed 2 (not finished)" in table
@@ -158,6 +162,7 @@ def test_l2m2d_bf16_curves_against_the_fp32_seeds_band(folders, monkeypatch):
     assert "| d4td3-bf16 | 2 | 350 ± 150 | 35.0 ± 15.0 | 0: 200 / 20.0, 1: 500 / 50.0 | 10.0 |" in table
     assert "- steps: 75% of bf16's smoothed tests inside the fp32 band (seed 0: 100%, seed 1: 50%)" in table
     assert "at 1500 updates bf16 200.0, 500.0 against fp32 100.0 to 300.0 (1 of 2 inside)" in table
+    assert "as the 2 fp32 seeds would fall inside their min-max with probability (n - 1) / (n + 1) = 33%" in table
     summary = json.loads((folders[1] / "learning_l2m2d_bf16.json").read_text())["summary"]
     assert summary["steps"]["fp32"] == [[100.0] * 4, [100.0, 200.0, 300.0, 300.0]]
     assert summary["reward"]["final_inside"] == [True, False]
