@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -16,6 +18,19 @@ SMALL = {"learning_starts": 50, "batch_size": 32, "n_quantiles": 11, "policy_kwa
 def test_bad_precision_names_the_argument(value):
     with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16'\)"):
         D4TD3("MlpPolicy", "Pendulum-v1", precision=value)
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_bf16_warns_on_a_cpu_without_native_bfloat16(native, tmp_path, monkeypatch):
+    monkeypatch.setattr(th.cpu, "get_capabilities", lambda: {"amx_bf16": native, "avx512_bf16": False, "avx2": True})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", device="cpu", **SMALL)
+        D4TD3("MlpPolicy", "Pendulum-v1", precision="fp32", device="cpu", **SMALL)  # fp32: never
+        model.save(tmp_path / "model.zip")
+        D4TD3.load(tmp_path / "model.zip", device="cpu")  # a load in bf16 warns too
+    messages = [str(w.message) for w in caught if "no native bfloat16" in str(w.message)]
+    assert len(messages) == (0 if native else 2) and all('precision="fp32"' in m for m in messages)
 
 
 @pytest.mark.parametrize("algo", [D4TD3, D4PG])

@@ -29,6 +29,23 @@ def check_precision(precision: Any) -> str:
     return precision
 
 
+def native_bf16(device: th.device | str) -> bool:
+    """Whether ``device`` multiplies bfloat16 natively: a CUDA device that supports it, or a CPU with AMX-BF16 or
+    AVX512-BF16 (``torch.cpu.get_capabilities()``; True where this torch cannot tell). Elsewhere bfloat16 matmuls
+    are emulated, and ``"bf16"`` can run slower than ``"fp32"``.
+
+    :param device: the device of the networks
+    """
+    device = th.device(device)
+    if device.type == "cuda":
+        return th.cuda.is_bf16_supported()
+    get_capabilities = getattr(th.cpu, "get_capabilities", None)
+    if device.type != "cpu" or get_capabilities is None:
+        return True
+    capabilities = get_capabilities()
+    return bool(capabilities.get("amx_bf16") or capabilities.get("avx512_bf16"))
+
+
 def autocast(precision: str, device: th.device | str) -> contextlib.AbstractContextManager:
     """The context in which a forward pass runs at ``precision`` on ``device`` (a no-op for ``"fp32"``).
 
