@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,9 @@ class Suite:
     :param variants: ``{label: (algo, model kwargs)}`` for labels in ``algos`` that are not zoo algorithms
     :param seeds: the suite's seeds (default: :data:`SEEDS`)
     :param keep_checkpoint: keep the final checkpoint, so that a later, larger ``n_timesteps`` goes on from it
+    :param precision: D4TD3's and D4PG's ``precision`` for every run of the suite (None: the yml's); a variant's
+        own ``precision`` wins. The suites made before the L2M ymls moved to bf16 pin ``"fp32"``, so that a rerun
+        reproduces them
     """
 
     envs: tuple[str, ...]
@@ -51,6 +55,7 @@ class Suite:
     variants: dict[str, tuple[str, dict[str, Any]]] = field(default_factory=dict)
     seeds: tuple[int, ...] = (0, 1, 2)
     keep_checkpoint: bool = False
+    precision: str | None = None
 
     def base_algo(self, label: str) -> str:
         """The zoo algorithm behind an ``algos`` label (the label itself unless it is a variant)."""
@@ -94,6 +99,7 @@ SUITES = {
         test_every_updates=500,
         final_episodes=50,
         env_kwargs={"dynamics": L2M_OLD_DYNAMICS},
+        precision="fp32",
     ),
     # issue 15: the paper's configuration (the package ymls) on the planar walker, 100k updates
     "l2m2d": Suite(
@@ -104,9 +110,10 @@ SUITES = {
         test_every_updates=500,
         final_episodes=50,
         env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
+        precision="fp32",  # made before the L2M ymls moved to bf16
     ),
-    # issue 15: D4TD3 on the 3D walker, 300k updates; the checkpoint stays, so raising n_timesteps (2_211_000:
-    # 1M updates) goes on from it in a later session
+    # issue 15: D4TD3 on the 3D walker (the yml's precision: bf16), 300k updates; the checkpoint stays, so raising
+    # n_timesteps (2_211_000: 1M updates) goes on from it in a later session
     "l2m_long": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3",),
@@ -201,6 +208,9 @@ def build_model(algo: str, entry: dict[str, Any], suite: Suite, seed: int, env: 
     overrides = suite.model_kwargs(algo)
     if "net_arch" in overrides:
         hp["policy_kwargs"] = {**hp.get("policy_kwargs", {}), "net_arch": overrides["net_arch"]}
+    algo_class = ALGOS[suite.base_algo(algo)]
+    if suite.precision is not None and "precision" in inspect.signature(algo_class).parameters:
+        hp["precision"] = suite.precision  # D4TD3 and D4PG; SB3's TD3 and TQC have no such argument
     hp.update({key: value for key, value in overrides.items() if key not in ("net_arch", "buffer_size")})
     if hp.get("prioritized_replay", True) is False and "replay_buffer_kwargs" in hp:  # alpha, beta0: prioritized only
         rb = {k: v for k, v in hp["replay_buffer_kwargs"].items() if k not in ("alpha", "beta0")}
@@ -214,7 +224,7 @@ def build_model(algo: str, entry: dict[str, Any], suite: Suite, seed: int, env: 
         n_act = env.action_space.shape[0]
         hp["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
     hp["buffer_size"] = int(overrides.get("buffer_size", min(int(hp.get("buffer_size", 1_000_000)), suite.n_timesteps)))
-    model = ALGOS[suite.base_algo(algo)](env=env, seed=seed, device="cpu", verbose=0, **hp)
+    model = algo_class(env=env, seed=seed, device="cpu", verbose=0, **hp)
     return model, {key: repr(value) for key, value in hp.items()}
 
 
