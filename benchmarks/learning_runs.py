@@ -4,7 +4,8 @@ Run from the repository root (2 workers: one run per core, torch 1 thread each; 
 
     python -m benchmarks.learning_runs --workers 2          # every suite, seed-major order
     python -m benchmarks.learning_runs --suites mujoco --seeds 0
-    python -m benchmarks.learning_runs --suites l2m2d --workers 2   # issue 15 (also l2m_long, ablation, mujoco_bf16)
+    python -m benchmarks.learning_runs --suites l2m2d --workers 2   # issue 15 (also l2m_long, ablation)
+    python -m benchmarks.learning_runs --suites mujoco_bf16 l2m2d_bf16 --workers 2   # bf16 parity
     python -m benchmarks.learning_report                   # tables and curves from what has finished
 
 Each run lives in ``benchmarks/results/learning/<suite>/<algo>/<env>_<seed + 1>/`` (the RL Zoo's layout, so
