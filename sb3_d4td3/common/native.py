@@ -72,6 +72,11 @@ def open_library(package_dir: str | Path, name: str, abi: int) -> tuple[ctypes.C
     path = find_library(package_dir, name)
     if path is None:
         return None, f"{PURE_PYTHON_VAR} is set" if pure_python() else f"{name} is not built in {package_dir}: {BUILD_HINT}"
+    return _open(path, name, abi)
+
+
+def _open(path: Path, name: str, abi: int) -> tuple[ctypes.CDLL | None, str]:
+    """:func:`open_library` for a file that :func:`find_library` found."""
     try:
         lib = ctypes.CDLL(str(path))
     except OSError as err:
@@ -86,7 +91,10 @@ def load_library(package_dir: str | Path, name: str, abi: int) -> ctypes.CDLL | 
     """The library of :func:`open_library`, or None: silently where it is not built (or
     :data:`PURE_PYTHON_VAR` is set), with a warning where a built file does not load or is stale; its caller then
     runs its Python path."""
-    lib, reason = open_library(package_dir, name, abi)
-    if lib is None and find_library(package_dir, name) is not None:
+    path = find_library(package_dir, name)
+    if path is None:
+        return None
+    lib, reason = _open(path, name, abi)
+    if lib is None:
         warnings.warn(f"{reason}; not used, its Python fallback runs", stacklevel=2)
     return lib
