@@ -98,15 +98,23 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
     fp32 = [r for r in load("l2m2d")[0] if r["algo"] == "d4td3"]
     last_update = max(r["n_updates"] for r in results)
     summary: dict = {"smoothing": CURVE_SMOOTHING, "last_update": last_update}
-    rows, parity = [], "No fp32 D4TD3 run of the l2m2d suite has finished: no band to compare with.\n"
+    groups = (("d4td3 fp32 (l2m2d suite)", fp32, "l2m2d"), (label, results, "l2m2d_bf16"))
+    # {(group, y): (updates, (runs, tests))}, each CSV read once for the band and the table
+    curves = {
+        (name, y): experiment1_curves(suite, runs, y, last_update)
+        for name, runs, suite in groups
+        if runs
+        for y in ("steps", "reward")
+    }
+    rows, lines = [], []
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for ax, y in zip(axes, ("steps", "reward"), strict=True):
-        grid, bf16 = experiment1_curves("l2m2d_bf16", results, y, last_update)
+        grid, bf16 = curves[(label, y)]
         summary[y] = {"updates": grid.tolist(), label: bf16.tolist()}
         for seed, curve in zip((r["seed"] for r in results), bf16, strict=True):
             ax.plot(grid, curve, label=f"{label} seed {seed}")
         if fp32:
-            fp_grid, fp = experiment1_curves("l2m2d", fp32, y, last_update)
+            fp_grid, fp = curves[(groups[0][0], y)]
             fp = np.stack([np.interp(grid, fp_grid, curve) for curve in fp])  # on bf16's tests
             low, high = fp.min(axis=0), fp.max(axis=0)
             inside = (bf16 >= low) & (bf16 <= high)  # (bf16 seeds, tests)
@@ -114,12 +122,11 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
             summary[y].update(inside_all=float(inside.mean()), final_inside=inside[:, -1].tolist())
             ax.fill_between(grid, low, high, alpha=0.25, label=f"d4td3 fp32 min-max ({len(fp32)} seeds)")
             per_seed = ", ".join(f"seed {r['seed']}: {f:.0%}" for r, f in zip(results, inside.mean(axis=1), strict=True))
-            line = (
+            lines.append(
                 f"- {y}: {inside.mean():.0%} of bf16's smoothed tests inside the fp32 band ({per_seed}); at "
                 f"{grid[-1]:.0f} updates bf16 {', '.join(f'{v:.1f}' for v in bf16[:, -1])} against fp32 "
                 f"{low[-1]:.1f} to {high[-1]:.1f} ({int(inside[:, -1].sum())} of {len(results)} inside).\n"
             )
-            parity = line if parity.startswith("No fp32") else parity + line
         ax.set(xlabel="gradient updates", ylabel=f"test episode {y}", title=f"{y} (trailing mean of {CURVE_SMOOTHING} tests)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -128,10 +135,10 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
     common.RESULTS.mkdir(parents=True, exist_ok=True)
     fig.savefig(common.RESULTS / "learning_l2m2d_bf16.png", dpi=110)
     plt.close(fig)
-    for name, runs, suite in (("d4td3 fp32 (l2m2d suite)", fp32, "l2m2d"), (label, results, "l2m2d_bf16")):
+    for name, runs, _ in groups:
         if not runs:
             continue
-        final = {y: experiment1_curves(suite, runs, y, last_update)[1][:, -1] for y in ("steps", "reward")}
+        final = {y: curves[(name, y)][1][:, -1] for y in ("steps", "reward")}
         cpu = [1000 * r["cpu_s"] / r["n_updates"] for r in runs if "cpu_s" in r]  # whole runs: tests, Experiment 2
         summary[name] = {"seeds": [r["seed"] for r in runs], "cpu_s_per_1k_updates": cpu}
         per_seed = ", ".join(
@@ -145,6 +152,7 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
     bf16_steps = np.array([np.mean(r["final_episodes"]["steps"]) for r in results])
     bf16_rewards = np.array([np.mean(r["final_episodes"]["rewards"]) for r in results])
     summary[label]["experiment2"] = {"steps_run_means": bf16_steps.tolist(), "reward_run_means": bf16_rewards.tolist()}
+    parity = "".join(lines) or "No fp32 D4TD3 run of the l2m2d suite has finished: no band to compare with.\n"
     tail = (
         parity
         + ("\n" + chance_inside(len(fp32)) if fp32 else "")

@@ -16,7 +16,16 @@ import numpy as np
 from benchmarks import common
 from benchmarks.learning_config import SUITES, run_dir
 from benchmarks.learning_parity import bf16_report, l2m2d_bf16_report
-from benchmarks.learning_tables import CURVE_SMOOTHING, REPORT_LABEL, eval_curves, eval_row, footer, load, plot_evals
+from benchmarks.learning_tables import (
+    CURVE_SMOOTHING,
+    REPORT_LABEL,
+    eval_curves,
+    eval_row,
+    footer,
+    load,
+    plot_evals,
+    write_report,
+)
 
 # the paper's claim (its title and abstract: the combination learns best); its Table 2 figures are not in
 # ../shared/reference, so only the ordering is compared
@@ -83,9 +92,7 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
         "| env | algorithm | seeds | final return | mean over evaluations | wall-clock min/run |\n"
         "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
-    table += footer(pending, results)
-    data = {"summary": summary, "pending": pending, "runs": results}
-    common.write_results("learning_mujoco", data, table, label=REPORT_LABEL)
+    write_report("learning_mujoco", table, summary, results, pending)
     return summary
 
 
@@ -170,9 +177,7 @@ def ablation_report(results: list[dict], pending: list[str]) -> dict:
         "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run |\n"
         "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
-    table += footer(pending, results)
-    data = {"summary": summary, "pending": pending, "runs": results}
-    common.write_results("learning_ablation", data, table, label=REPORT_LABEL)
+    write_report("learning_ablation", table, summary, results, pending)
     return summary
 
 

@@ -114,5 +114,11 @@ def write_table(
     the machine and the runs not finished."""
     aligns = "|".join("---" if c == "run" or c.startswith("per seed") else "---:" for c in columns)
     table = heading + f"| {' | '.join(columns)} |\n|{aligns}|\n" + "\n".join(rows) + "\n\n" + tail
-    table += footer(pending, results)
-    common.write_results(name, {"summary": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL)
+    write_report(name, table, summary, results, pending)
+
+
+def write_report(name: str, table: str, summary: dict, results: list, pending: list) -> None:
+    """``<name>.{md,json}``: ``table`` with the :func:`footer`; the JSON holds ``summary``, ``pending`` and the runs."""
+    common.write_results(
+        name, {"summary": summary, "pending": pending, "runs": results}, table + footer(pending, results), label=REPORT_LABEL
+    )
