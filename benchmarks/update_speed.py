@@ -9,7 +9,9 @@ priority updates and beta annealing; "TD3-like" is D4TD3's code with the distrib
 update the actor every 2nd step (``policy_delay=2``) and each timed call runs an even number of gradient steps;
 TQC updates its actor (and entropy coefficient) every step. "bf16" columns are the same D4TD3 models with
 ``precision="bf16"``; "bf16 autocast" is that model without its bfloat16 weight shadows (plain autocast, which casts
-every weight on every pass), to show what the shadows and their fused Adam step save. Algorithms are timed in
+every weight on every pass), to show what the shadows and their fused Adam step save; "bf16 first" is "bf16" with
+TD3's actor rule (``actor_critic="first"``: the actor step runs through critic 1 only, where D4TD3's default runs
+through both and takes per sample the one with the lower mean), to show what that choice costs. Algorithms are timed in
 interleaved rounds; each time is the median over rounds, each ratio the median of the rounds' ratios.
 
 GFLOP/s: the matmul FLOPs of one gradient step (counted by ``torch.utils.flop_counter``, forward and backward)
@@ -45,6 +47,7 @@ MODEL_NAMES = [
     "D4TD3 bf16 autocast",
     "D4TD3 bf16",
     "D4TD3 (paper) bf16",
+    "D4TD3 bf16 first",
 ]
 # result key -> (column title, numerator, denominator)
 RATIOS = {
@@ -55,6 +58,7 @@ RATIOS = {
     "ratio_d4td3_bf16_autocast_td3": ("D4TD3 bf16 autocast/TD3", "D4TD3 bf16 autocast", "TD3"),
     "ratio_d4td3_bf16_td3": ("D4TD3 bf16/TD3", "D4TD3 bf16", "TD3"),
     "ratio_d4td3_paper_bf16_td3": ("D4TD3 (paper) bf16/TD3", "D4TD3 (paper) bf16", "TD3"),
+    "ratio_d4td3_bf16_first_td3": ("D4TD3 bf16 first/TD3", "D4TD3 bf16 first", "TD3"),
 }
 
 
@@ -87,6 +91,11 @@ def make_models(net_arch: list[int], device: str) -> dict:
         "D4TD3 bf16 autocast": autocast_only,
         "D4TD3 bf16": D4TD3("MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, precision="bf16", **common()),
         "D4TD3 (paper) bf16": D4TD3("MlpPolicy", DummyEnv(), precision="bf16", **common()),
+        # TD3's actor rule: the actor step backpropagates through critic 1 only (the default: both, per sample the
+        # one with the lower mean)
+        "D4TD3 bf16 first": D4TD3(
+            "MlpPolicy", DummyEnv(), n_steps=1, prioritized_replay=False, precision="bf16", actor_critic="first", **common()
+        ),
         # the same code path with the distributional critic off: TD3 on the batched critics
         "TD3-like": D4TD3(
             "MlpPolicy",
@@ -219,7 +228,9 @@ def main() -> None:
         "bf16 autocast: the same model without its bfloat16 weight shadows (plain autocast casts). "
         f"Load average (1 min) before / after: {load[0]} / "
         f"{load[1]}{f' ({args.note})' if args.note else ''}.\n\n"
-        "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`.\n\n"
+        "TD3-like: D4TD3 with `distributional=False, n_steps=1, prioritized_replay=False, actor_critic='first'`. "
+        "D4TD3 bf16 first: D4TD3 bf16 with TD3's actor rule, `actor_critic='first'` (the actor step through critic 1 "
+        "only; the default goes through both).\n\n"
         f"| net_arch | threads | {' | '.join(names)} | {' | '.join(title for title, _, _ in RATIOS.values())} |\n"
         f"|---|---|{'---|' * (len(names) + len(RATIOS))}\n"
     )
