@@ -79,7 +79,7 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
         f"{spec.eval_freq} steps on {spec.eval_episodes} episodes). Curves: `learning_bf16.png` (fp32: min-max band of "
         "its seeds; bf16: one line per seed).\n\n"
     )
-    columns = ("run", "seeds", "final return", "mean over evaluations", "wall-clock min/run")
+    columns = ("run", "seeds", "final return", "mean over evaluations", "wall-clock min/run", "CPU min/run")
     write_table("learning_bf16", table, columns, rows, parity, summary, results, pending)
     return summary
 

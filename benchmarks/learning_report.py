@@ -59,21 +59,11 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
                 continue
             steps = np.array(runs[0]["evals"]["timesteps"])
             curves = np.array([np.mean(r["evals"]["results"], axis=1) for r in runs])  # (seeds, evals)
-            final = curves[:, -1]
-            wall = np.mean([r["wall_s"] for r in runs]) / 60
-            summary[f"{env_id}/{algo}"] = {
-                "seeds": [r["seed"] for r in runs],
-                "final_mean": float(final.mean()),
-                "final_std": float(final.std()),
-                "final_per_seed": final.tolist(),
-                "mean_over_evals": float(curves.mean()),
-                "wall_min_per_run": float(wall),
-                "timesteps": steps.tolist(),
-                "curve_mean": curves.mean(axis=0).tolist(),
-                "curve_std": curves.std(axis=0).tolist(),
-            }
-            spread = f" ± {final.std():.0f}" if len(runs) > 1 else " (1 seed)"
-            rows.append(f"| {env_id} | {algo} | {len(runs)} | {final.mean():.0f}{spread} | {curves.mean():.0f} | {wall:.0f} |")
+            row, summary[f"{env_id}/{algo}"] = eval_row(f"{env_id} | {algo}", runs, curves)
+            rows.append(row)
+            summary[f"{env_id}/{algo}"].update(
+                timesteps=steps.tolist(), curve_mean=curves.mean(axis=0).tolist(), curve_std=curves.std(axis=0).tolist()
+            )
             mean, std = curves.mean(axis=0), curves.std(axis=0)
             ax.plot(steps, mean, label=f"{algo} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
@@ -89,8 +79,8 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
         f"# Learning comparison: MuJoCo, {spec.n_timesteps // 1000}k steps, net [256, 256]\n\n"
         f"Deterministic evaluation every {spec.eval_freq} steps on {spec.eval_episodes} episodes; final = the last "
         "evaluation, mean ± std over seeds (std across seeds, not episodes). Curves: `learning_mujoco.png`.\n\n"
-        "| env | algorithm | seeds | final return | mean over evaluations | wall-clock min/run |\n"
-        "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
+        "| env | algorithm | seeds | final return | mean over evaluations | wall-clock min/run | CPU min/run |\n"
+        "|---|---|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
     write_report("learning_mujoco", table, summary, results, pending)
     return summary
@@ -174,8 +164,8 @@ def ablation_report(results: list[dict], pending: list[str]) -> dict:
         "D4TD3 with one part removed at a time, D4PG with one of TD3's parts added at a time (each algorithm's yml "
         f"otherwise). Deterministic evaluation every {spec.eval_freq} steps on {spec.eval_episodes} episodes; final = "
         "the last evaluation, mean ± std over seeds. Curves: `learning_ablation.png`.\n\n"
-        "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run |\n"
-        "|---|---|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
+        "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run | CPU min/run |\n"
+        "|---|---|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
     write_report("learning_ablation", table, summary, results, pending)
     return summary

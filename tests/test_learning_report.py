@@ -56,13 +56,16 @@ def test_l2m_table_per_seed_and_across_seeds(folders, monkeypatch):
 
 
 def test_mujoco_table_final_and_mean_over_evaluations(folders):
-    for seed, last in ((0, [4.0, 6.0]), (1, [8.0, 10.0])):  # final evaluations 5 and 9
+    for seed, last, cpu_s in ((0, [4.0, 6.0], 300.0), (1, [8.0, 10.0], 420.0)):  # final evaluations 5 and 9
         evals = {"timesteps": [5000, 10000], "results": [[1.0, 1.0], last], "ep_lengths": [[10, 10], [10, 10]]}
-        _finish("mujoco", "tqc", "Hopper-v5", seed, evals=evals)
+        _finish("mujoco", "tqc", "Hopper-v5", seed, evals=evals, cpu_s=cpu_s)
+    evals = {"timesteps": [5000, 10000], "results": [[2.0, 2.0], [3.0, 3.0]], "ep_lengths": [[10, 10], [10, 10]]}
+    _finish("mujoco", "d4pg", "Hopper-v5", 0, evals=evals)  # a run from before the CPU count
     learning_report.main()
     table = (folders[1] / "learning_mujoco.md").read_text()
-    # final: 7 ± 2 over seeds; mean over evaluations: mean of (1, 5) and (1, 9) = 4
-    assert "| Hopper-v5 | tqc | 2 | 7 ± 2 | 4 | 10 |" in table
+    # final: 7 ± 2 over seeds; mean over evaluations: mean of (1, 5) and (1, 9) = 4; wall-clock 10 min, CPU 6 min
+    assert "| Hopper-v5 | tqc | 2 | 7 ± 2 | 4 | 10 | 6 |" in table
+    assert "| Hopper-v5 | d4pg | 1 | 3 (1 seed) | 2 | 10 | - |" in table
     summary = json.loads((folders[1] / "learning_mujoco.json").read_text())["summary"]["Hopper-v5/tqc"]
     assert summary["final_per_seed"] == [5.0, 9.0] and summary["curve_mean"] == [1.0, 7.0]
     assert "td3 Hopper-v5 seed 0 (not finished)" in table
