@@ -30,6 +30,13 @@ from benchmarks.learning_tables import (
 # the paper's claim (its title and abstract: the combination learns best); its Table 2 figures are not in
 # ../shared/reference, so only the ordering is compared
 PAPER_ORDER = "d4td3 first, ahead of d4pg and td3 (after about 1e6 updates)"
+# issue 15's targets for D4TD3's Experiment 2 mean steps (over its seeds): (steps, what the target says, whether it
+# must be beaten (>) or reached (>=)); the paper's figures as the issue quotes them (after about 1e6 updates: D4TD3
+# 2070 steps and 354.9 reward, D4PG 1448, TD3 259)
+TARGETS = {
+    "l2m2d": (500.0, "D4TD3 walking at least 500 steps on average", False),
+    "l2m_long": (259.0, "beat the paper's TD3, 259 steps (moonshot: the paper's D4TD3, 2070 steps)", True),
+}
 # notes kept at the top of a suite's table when it is regenerated (issue 15: the l2m runs predate the new dynamics)
 NOTES = {
     "l2m": (
@@ -128,6 +135,12 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} | {cpu_cell} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
+    if suite in TARGETS and "d4td3" in per_algo:
+        goal, text, strictly = TARGETS[suite]
+        steps = float(per_algo["d4td3"]["steps"].mean())
+        met = steps > goal if strictly else steps >= goal
+        seeds = len(per_algo["d4td3"]["runs"])
+        table += f"\nTarget: {text}. D4TD3: {steps:.1f} mean steps over {seeds} seed(s): {'met' if met else 'not met'}.\n"
     table += footer(pending, results)
     with tempfile.TemporaryDirectory() as staged:  # the finished runs only (a run in progress would cut the band)
         for r in results:

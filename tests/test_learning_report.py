@@ -88,6 +88,9 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     assert "| d4td3 | seed 0: 5.00 | 5.00 ± 0.00 | 5.00 | 4.00 | 10 | 5 |" in table
     assert "| d4td3 | 1 | 2 | 5.00 | 1.00 | 600.0 | 100.0 |" in table  # Experiment 2: steps mean 600
     assert (suite == "l2m2d") == ("model='2D'" in table) and f"`learning_{suite}.png`" in table
+    # 600 mean steps: over l2m2d's 500 and l2m_long's 259
+    verdict = {"l2m2d": "at least 500 steps", "l2m_long": "beat the paper's TD3, 259 steps"}[suite]
+    assert f"{verdict}" in table and "D4TD3: 600.0 mean steps over 1 seed(s): met." in table
     # the runs' own machine and versions, not the writer's (a report regenerated later must not restate them)
     runs_line = "Runs made on: x, 2 cores; torch 1.0; stable_baselines3 ?; mujoco 0.9; sb3-d4td3 ?; 2026-01-02 03:04:05 UTC"
     assert runs_line in table and "\nReport written on: " in table and "\nMachine: " not in table
@@ -171,3 +174,14 @@ def test_l2m2d_bf16_curves_against_the_fp32_seeds_band(folders, monkeypatch):
     assert summary["reward"]["final_inside"] == [True, False]
     assert summary["d4td3-bf16"]["experiment2"]["steps_run_means"] == [120.0, 120.0]
     assert (folders[1] / "learning_l2m2d_bf16.png").is_file() and "seed 2 (not finished)" in table
+
+
+@pytest.mark.parametrize(("suite", "steps", "verdict"), [("l2m_long", 259, "not met"), ("l2m2d", 500, "met")])
+def test_the_target_line_beats_or_reaches_the_issues_steps(folders, suite, steps, verdict):
+    """l2m_long must beat the paper's TD3 (259 steps: equal is not enough); l2m2d must reach 500."""
+    fields = {"n_timesteps": learning_config.SUITES[suite].n_timesteps, "n_updates": 100_000}
+    episodes = {"rewards": [4.0, 6.0], "steps": [steps - 10, steps + 10], "max_steps": 2500}
+    _finish(suite, "d4td3", "L2MWalkAround-v0", 0, final_episodes=episodes, **fields)
+    learning_report.main()
+    table = (folders[1] / f"learning_{suite}.md").read_text()
+    assert f"D4TD3: {steps:.1f} mean steps over 1 seed(s): {verdict}.\n" in table
