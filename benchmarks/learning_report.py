@@ -19,6 +19,7 @@ from benchmarks.learning_parity import bf16_report, l2m2d_bf16_report
 from benchmarks.learning_tables import (
     CURVE_SMOOTHING,
     REPORT_LABEL,
+    cpu_minutes,
     eval_curves,
     eval_row,
     footer,
@@ -28,7 +29,7 @@ from benchmarks.learning_tables import (
 )
 
 # the paper's claim (its title and abstract: the combination learns best); its Table 2 figures are not in
-# ../shared/reference, so only the ordering is compared
+# ../shared/reference, so the ordering is compared here and the figures only as issue 15 quotes them (TARGETS)
 PAPER_ORDER = "d4td3 first, ahead of d4pg and td3 (after about 1e6 updates)"
 # issue 15's targets for D4TD3's Experiment 2 mean steps (over its seeds): (steps, what the target says, whether it
 # must be beaten (>) or reached (>=)); the paper's figures as the issue quotes them (after about 1e6 updates: D4TD3
@@ -68,10 +69,8 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
             curves = np.array([np.mean(r["evals"]["results"], axis=1) for r in runs])  # (seeds, evals)
             row, summary[f"{env_id}/{algo}"] = eval_row(f"{env_id} | {algo}", runs, curves)
             rows.append(row)
-            summary[f"{env_id}/{algo}"].update(
-                timesteps=steps.tolist(), curve_mean=curves.mean(axis=0).tolist(), curve_std=curves.std(axis=0).tolist()
-            )
             mean, std = curves.mean(axis=0), curves.std(axis=0)
+            summary[f"{env_id}/{algo}"].update(timesteps=steps.tolist(), curve_mean=mean.tolist(), curve_std=std.tolist())
             ax.plot(steps, mean, label=f"{algo} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set(title=env_id, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
@@ -129,9 +128,8 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
     for algo, r in per_algo.items():
         means = r["rewards"].mean(axis=1)
         per_seed = ", ".join(f"{seed}: {m:.2f}" for seed, m in zip(r["runs"], means, strict=True))
-        cpu = [run["cpu_s"] for run in results if run["algo"] == algo and "cpu_s" in run]
         table += f"| {algo} | {per_seed} | {means.mean():.2f} ± {means.std():.2f} | {np.median(r['rewards']):.2f} "
-        cpu_cell = f"{np.mean(cpu) / 60:.0f}" if cpu else "-"
+        _, cpu_cell = cpu_minutes([run for run in results if run["algo"] == algo])
         table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} | {cpu_cell} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"

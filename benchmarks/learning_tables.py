@@ -98,15 +98,20 @@ def plot_evals(name: str, title: str, curves: dict[str, tuple[np.ndarray, np.nda
     plt.close(fig)
 
 
-def eval_row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dict]:
-    """A table row (label, seeds, final return, mean over evaluations, wall-clock and CPU minutes per run) and its
-    summary. CPU minutes: the mean over the runs that recorded them ("-" where none did, as runs older than the
-    count): a run paused or sharing its core costs wall-clock time, not CPU time."""
-    final, wall = values[:, -1], np.mean([r["wall_s"] for r in runs]) / 60
+def cpu_minutes(runs: list[dict]) -> tuple[float | None, str]:
+    """CPU minutes per run, the mean over the runs that recorded them (None where none did, as runs older than the
+    count), and its table cell ("-" for None): a run paused or sharing its core costs wall-clock time, not CPU."""
     cpu_s = [r["cpu_s"] for r in runs if "cpu_s" in r]
     cpu = float(np.mean(cpu_s) / 60) if cpu_s else None
+    return cpu, "-" if cpu is None else f"{cpu:.0f}"
+
+
+def eval_row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dict]:
+    """A table row (label, seeds, final return, mean over evaluations, wall-clock and CPU minutes per run) and its
+    summary."""
+    final, wall = values[:, -1], np.mean([r["wall_s"] for r in runs]) / 60
+    cpu, cpu_cell = cpu_minutes(runs)
     spread = f" ± {final.std():.0f}" if len(runs) > 1 else " (1 seed)"
-    cpu_cell = "-" if cpu is None else f"{cpu:.0f}"
     row = f"| {label} | {len(runs)} | {final.mean():.0f}{spread} | {values.mean():.0f} | {wall:.0f} | {cpu_cell} |"
     summary = {"seeds": [r["seed"] for r in runs], "final_mean": float(final.mean()), "final_std": float(final.std())}
     summary.update(final_per_seed=final.tolist(), mean_over_evals=float(values.mean()), wall_min_per_run=float(wall))

@@ -90,7 +90,7 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     assert (suite == "l2m2d") == ("model='2D'" in table) and f"`learning_{suite}.png`" in table
     # 600 mean steps: over l2m2d's 500 and l2m_long's 259
     verdict = {"l2m2d": "at least 500 steps", "l2m_long": "beat the paper's TD3, 259 steps"}[suite]
-    assert f"{verdict}" in table and "D4TD3: 600.0 mean steps over 1 seed(s): met." in table
+    assert verdict in table and "D4TD3: 600.0 mean steps over 1 seed(s): met." in table
     # the runs' own machine and versions, not the writer's (a report regenerated later must not restate them)
     runs_line = "Runs made on: x, 2 cores; torch 1.0; stable_baselines3 ?; mujoco 0.9; sb3-d4td3 ?; 2026-01-02 03:04:05 UTC"
     assert runs_line in table and "\nReport written on: " in table and "\nMachine: " not in table

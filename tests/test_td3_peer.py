@@ -11,6 +11,8 @@ ablation) is not in how the parts are implemented.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import pytest
 import torch as th
 from stable_baselines3 import TD3
@@ -50,28 +52,28 @@ def linear_stack(critic: th.nn.Module, index: int) -> list[th.nn.Linear]:
     return [m for m in getattr(critic, f"qf{index}") if isinstance(m, th.nn.Linear)]
 
 
-@th.no_grad()
-def copy_sb3_critic(sb3_critic: th.nn.Module, critic: th.nn.Module, obs_dim: int) -> None:
-    """SB3's per-critic ``Linear`` stacks (weights (out, in) over [obs, action]) into D4TD3's batched layers."""
+def paired_tensors(sb3_critic: th.nn.Module, critic: th.nn.Module, obs_dim: int) -> Iterator[tuple[th.Tensor, th.Tensor]]:
+    """(D4TD3's tensor, SB3's as D4TD3 lays it out) for every weight and bias: SB3's per-critic ``Linear`` stacks
+    (weights (out, in) over [obs, action]) against D4TD3's batched layers."""
     for k in range(2):
         first, *rest = linear_stack(sb3_critic, k)
-        critic.layers[0].weight[k].copy_(first.weight[:, :obs_dim].T)
-        critic.action_layer.weight[k].copy_(first.weight[:, obs_dim:].T)
-        critic.layers[0].bias[k, 0].copy_(first.bias)
+        yield critic.layers[0].weight[k], first.weight[:, :obs_dim].T
+        yield critic.action_layer.weight[k], first.weight[:, obs_dim:].T
+        yield critic.layers[0].bias[k, 0], first.bias
         for layer, linear in zip(critic.layers[1:], rest, strict=True):
-            layer.weight[k].copy_(linear.weight.T)
-            layer.bias[k, 0].copy_(linear.bias)
+            yield layer.weight[k], linear.weight.T
+            yield layer.bias[k, 0], linear.bias
+
+
+@th.no_grad()
+def copy_sb3_critic(sb3_critic: th.nn.Module, critic: th.nn.Module, obs_dim: int) -> None:
+    for ours, theirs in paired_tensors(sb3_critic, critic, obs_dim):
+        ours.copy_(theirs)
 
 
 def assert_same_critic(sb3_critic: th.nn.Module, critic: th.nn.Module, obs_dim: int) -> None:
-    for k in range(2):
-        first, *rest = linear_stack(sb3_critic, k)
-        th.testing.assert_close(critic.layers[0].weight[k], first.weight[:, :obs_dim].T, rtol=1e-5, atol=1e-6)
-        th.testing.assert_close(critic.action_layer.weight[k], first.weight[:, obs_dim:].T, rtol=1e-5, atol=1e-6)
-        th.testing.assert_close(critic.layers[0].bias[k, 0], first.bias, rtol=1e-5, atol=1e-6)
-        for layer, linear in zip(critic.layers[1:], rest, strict=True):
-            th.testing.assert_close(layer.weight[k], linear.weight.T, rtol=1e-5, atol=1e-6)
-            th.testing.assert_close(layer.bias[k, 0], linear.bias, rtol=1e-5, atol=1e-6)
+    for ours, theirs in paired_tensors(sb3_critic, critic, obs_dim):
+        th.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-6)
 
 
 def make_pair(**td3_kwargs) -> tuple[TD3, D4TD3]:
