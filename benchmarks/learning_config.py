@@ -105,7 +105,8 @@ SUITES = {
     "l2m2d": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3", "d4pg", "td3"),  # D4TD3 first: a session that finishes one run finishes the paper's
-        n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps
+        n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps (99,990 in the runs resumed
+        # before checkpoints moved after their rollout's updates: a resume past learning starts lost one training call)
         checkpoint_freq=11_000,
         test_every_updates=500,
         final_episodes=50,
@@ -113,7 +114,8 @@ SUITES = {
         precision="fp32",  # made before the L2M ymls moved to bf16
     ),
     # issue 15: D4TD3 on the 3D walker (the yml's precision: bf16), 300k updates; the checkpoint stays, so raising
-    # n_timesteps (2_211_000: 1M updates) goes on from it in a later session
+    # n_timesteps (2_211_000: 1M updates, less the 10 its resume lost before checkpoints moved after their rollout's
+    # updates) goes on from it in a later session
     "l2m_long": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3",),

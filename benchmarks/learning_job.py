@@ -52,7 +52,8 @@ def _next_multiple(steps: int, freq: int) -> int:
 
 
 class RunCallback(BaseCallback):
-    """Deterministic evaluations every ``suite.eval_freq`` steps and checkpoints every ``suite.checkpoint_freq``.
+    """Deterministic evaluations every ``suite.eval_freq`` steps and checkpoints every ``suite.checkpoint_freq``
+    (at the start of the first rollout past it).
 
     :param folder: the run's folder
     :param suite: the suite (frequencies, episodes)
@@ -76,12 +77,17 @@ class RunCallback(BaseCallback):
     def _on_step(self) -> bool:
         steps = self.num_timesteps
         if self.next_eval is not None and steps >= self.next_eval:
-            self.evaluate(steps)
+            self.evaluate(steps)  # before this rollout's updates, as SB3's EvalCallback
             self.next_eval = _next_multiple(steps, self.suite.eval_freq)
+        return True
+
+    def _on_rollout_start(self) -> None:
+        # here, not in _on_step: the previous rollout's updates are done, so a resumed run makes every update an
+        # uncut one makes (a checkpoint written in a rollout's last step would precede that rollout's training call)
+        steps = self.num_timesteps
         if steps >= self.next_checkpoint:
             self.save_checkpoint(steps)
             self.next_checkpoint = _next_multiple(steps, self.suite.checkpoint_freq)
-        return True
 
     def evaluate(self, steps: int) -> None:
         """``eval_episodes`` deterministic episodes; append them to the state and rewrite ``evaluations.npz``."""
@@ -208,8 +214,8 @@ def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoi
         model.learn(remaining, callback=CallbackList([*callbacks, run]), reset_num_timesteps=False)
     run.clock()
     state["timesteps"] = int(model.num_timesteps)
-    if suite.keep_checkpoint:  # the end, for a later session to go on from (a larger n_timesteps); saved again
-        run.save_checkpoint(state["timesteps"])  # since one written in the last step precedes that step's updates
+    if suite.keep_checkpoint:  # the end, after the last rollout's updates: a later session goes on from it with a
+        run.save_checkpoint(state["timesteps"])  # larger n_timesteps
     model.save(folder / f"{env_id}.zip")  # the zoo's name: rl_zoo3 enjoy -f benchmarks/results/learning/<suite>
     result = {"suite": name, "algo": algo, "env_id": env_id, "seed": seed, "n_timesteps": suite.n_timesteps}
     if base != algo or suite.env_kwargs or suite.model_kwargs(algo):

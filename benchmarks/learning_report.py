@@ -114,11 +114,21 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
                 "wall_min_per_run": float(np.mean([r["wall_s"] for r in runs]) / 60),
             }
     first = results[0]
+    # 10 updates per 22-step rollout after learning starts
+    updates = (first["n_timesteps"] - int(first["hyperparams"]["learning_starts"])) * 10 // 22
+    # runs resumed before checkpoints moved after their rollout's updates lost one training call per resume
+    short = [f"{r['algo']} seed {r['seed']} {r['n_updates']}" for r in results if r["n_updates"] < updates]
+    short_note = (
+        f" Fewer updates: {', '.join(short)} (each resume past learning starts lost one training call of 10 updates, "
+        "before checkpoints were moved after their rollout's updates)."
+        if short
+        else ""
+    )
     table = NOTES.get(suite, "") + (
-        f"# Learning comparison: {env_id}{env_note}, the paper's configuration cut to {first['n_updates']} updates\n\n"
+        f"# Learning comparison: {env_id}{env_note}, the paper's configuration cut to {updates} updates\n\n"
         f"{first['n_timesteps']} environment steps (22 envs, 10 updates per 22 steps, nets [512, 512, 256]); the paper "
-        "trained for about 1e6 updates. Experiment 1's curves (a test episode every 500 updates; each run drawn as the "
-        f"trailing mean of {CURVE_SMOOTHING} tests): `learning_{suite}.png`.\n\n## Experiment 2\n\n"
+        f"trained for about 1e6 updates.{short_note} Experiment 1's curves (a test episode every 500 updates; each run "
+        f"drawn as the trailing mean of {CURVE_SMOOTHING} tests): `learning_{suite}.png`.\n\n## Experiment 2\n\n"
         + format_table(per_algo, env_id, len(first["final_episodes"]["rewards"]), first["final_episodes"]["max_steps"], 0)
     )
     table += "\nPer run (seed): its mean over the 50 episodes; across seeds: mean ± std of those run means.\n\n"

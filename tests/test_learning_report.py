@@ -20,6 +20,8 @@ def _finish(suite: str, algo: str, env_id: str, seed: int, **fields) -> None:
     folder = learning_config.run_dir(suite, algo, env_id, seed)
     folder.mkdir(parents=True)
     result = {"suite": suite, "algo": algo, "env_id": env_id, "seed": seed, "wall_s": 600.0, **fields}
+    if suite.startswith("l2m"):
+        result.setdefault("hyperparams", {"learning_starts": "11000"})  # as run_job writes them: strings
     (folder / "result.json").write_text(json.dumps(result))
     if suite.startswith("l2m"):  # Experiment 1's test episodes
         rows = ["updates,reward,steps,timesteps", "0,1.0,80,22", "500,2.0,90,12122"]
@@ -33,7 +35,7 @@ def test_l2m_table_per_seed_and_across_seeds(folders, monkeypatch):
         episodes = {"rewards": rewards, "steps": [80, 90, 100], "max_steps": 2500}
         _finish("l2m", "td3", env, seed, final_episodes=episodes, **common_fields)
     episodes = {"rewards": [10.0, 10.0, 10.0], "steps": [200, 200, 200], "max_steps": 2500}
-    _finish("l2m", "d4td3", env, 0, final_episodes=episodes, **common_fields)
+    _finish("l2m", "d4td3", env, 0, final_episodes=episodes, **{**common_fields, "n_updates": 19_990})  # a resume's loss
     in_progress = learning_config.run_dir("l2m", "d4td3", env, 1)
     in_progress.mkdir(parents=True)
     (in_progress / "test_episodes.csv").write_text("updates,reward,steps,timesteps\n0,1.0,80,22\n")
@@ -51,6 +53,8 @@ def test_l2m_table_per_seed_and_across_seeds(folders, monkeypatch):
     assert "| td3 | seed 0: 2.00, seed 1: 4.00 | 3.00 ± 1.00 | 3.00 | 1.00 | 10 |" in table
     assert "| d4td3 | seed 0: 10.00 | 10.00 ± 0.00 | 10.00 | 10.00 | 10 |" in table
     assert "Ordering by mean reward here: d4td3 > td3." in table
+    # the title's count is the suite's, (55000 - 11000 learning starts) / 22 x 10; runs short of it are named
+    assert "cut to 20000 updates" in table and "Fewer updates: d4td3 seed 0 19990 (each" in table
     assert table.startswith("> **STALE: made on the pre-closed-loop dynamics.**")  # kept when regenerated
     assert "d4pg L2MWalkAround-v0 seed 0 (not finished)" in table and (folders[1] / "learning_l2m.png").is_file()
 

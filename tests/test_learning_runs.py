@@ -18,7 +18,7 @@ SUITE = Suite(
     envs=("Pendulum-v1",),
     algos=("td3",),
     n_timesteps=1500,
-    checkpoint_freq=500,
+    checkpoint_freq=250,
     overrides={"net_arch": [32, 32]},
     eval_freq=250,
     eval_episodes=2,
@@ -55,7 +55,8 @@ def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy):
     cut = tmp_path / "cut"
     cache = checkpoint_dir("tiny", "td3", "Pendulum-v1", 0)  # the default: outside the run's folder
     with monkeypatch.context() as patch:
-        patch.setattr(learning_job.RunCallback, "save_checkpoint", crash_after(1000))
+        # past learning_starts (1000), where a checkpoint written before its rollout's update would lose that update
+        patch.setattr(learning_job.RunCallback, "save_checkpoint", crash_after(1250))
         with pytest.raises(KeyboardInterrupt):
             learning_job.run_job("tiny", "td3", "Pendulum-v1", 0, cut)
     assert (cache / "checkpoint" / "replay_buffer.pkl").is_file() and not (cut / "result.json").exists()
@@ -68,7 +69,7 @@ def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy):
     assert resumed["n_updates"] == whole["n_updates"] == 500  # Pendulum's yml: learning_starts 1000
     assert resumed["evals"]["timesteps"] == whole["evals"]["timesteps"] == list(range(250, 1501, 250))
     # before the cut the runs are the same run; the resumed part restarts its env
-    assert resumed["evals"]["results"][:4] == whole["evals"]["results"][:4]
+    assert resumed["evals"]["results"][:5] == whole["evals"]["results"][:5]
     with open(cut / "test_episodes.csv", newline="") as file:
         updates = [int(row["updates"]) for row in csv.DictReader(file)]
     assert updates == [0, 200, 400]  # no test played twice
