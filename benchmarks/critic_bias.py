@@ -1,0 +1,134 @@
+"""Critic bias on Hopper-v5: each saved run's Q(s, pi(s)) against the discounted return that actually followed.
+
+Run from the repository root: ``python -m benchmarks.critic_bias`` (about a minute per run).
+
+The Hopper question of issue 15: D4TD3 stays near 300 where D4PG leaves it. TD3's parts make the critic pessimistic
+on purpose (clipped double Q, target smoothing); this measures by how much. For every finished run of the suites
+below, the final model plays 10 deterministic episodes (episode ``i`` reset with seed ``i``); at each state s_t:
+
+- Q_k(s_t, pi(s_t)), the mean over quantiles of critic k, for every critic;
+- the target's value, min_k Q_k (the lower-mean critic, what ``twin_reduction="lower_mean"`` bootstraps from);
+- G_t = sum_{i >= t} gamma^(i - t) r_i, the discounted return that followed (the oracle).
+
+A truncated episode lacks the return after its time limit, so its last :data:`HORIZON` states are left out
+(gamma^HORIZON < 1 %). Bias = mean over states of (Q - G), relative: over mean G. Underestimation (negative) is
+TD3's design; the question is whether it is large where a run stays at the plateau and small where it escapes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from benchmarks.common import write_results
+from benchmarks.learning_config import SUITES, run_dir
+
+#: the suites whose Hopper runs keep their final models: the ablation, and bf16 D4TD3 (the full algorithm)
+BIAS_SUITES = ("ablation", "mujoco_bf16")
+ENV_ID, EPISODES = "Hopper-v5", 10
+GAMMA = 0.99
+#: states this close to a truncation are left out: gamma^HORIZON < 0.01
+HORIZON = math.ceil(math.log(0.01) / math.log(GAMMA))
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = r_t + gamma G_{t+1}, G_T = r_T: the discounted return from every step of one episode.
+
+    :param rewards: the episode's rewards, shape (T,)
+    :param gamma: discount factor
+    """
+    returns = np.empty(len(rewards))
+    following = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        following = rewards[t] + gamma * following
+        returns[t] = following
+    return returns
+
+
+@th.no_grad()
+def play(model, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """One deterministic episode: each kept state's Q_k (shape (states, n_critics)), its G_t, and the episode return.
+
+    :param model: a D4TD3 or D4PG model
+    :param seed: the episode's reset seed
+    """
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=seed)
+    q_values, rewards, truncated, terminated = [], [], False, False
+    while not (terminated or truncated):
+        obs_tensor = th.as_tensor(obs, dtype=th.float32)[None]
+        scaled_action = model.actor(obs_tensor)  # in [-1, 1], what the critic takes
+        q_values.append(model.critic.q_values(obs_tensor, scaled_action)[0].float().numpy())
+        action = model.policy.unscale_action(scaled_action[0].numpy())
+        obs, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(float(reward))
+    env.close()
+    kept = len(rewards) - (HORIZON if truncated and not terminated else 0)
+    returns = discounted_returns(np.array(rewards), model.gamma)
+    return np.array(q_values)[: max(kept, 0)], returns[: max(kept, 0)], float(sum(rewards))
+
+
+def run_bias(model) -> dict:
+    """Bias of critic 1 and of the target's value (min over critics) over :data:`EPISODES` episodes."""
+    q_values, returns, episode_returns = [], [], []
+    for seed in range(EPISODES):
+        q, g, total = play(model, seed)
+        q_values.append(q), returns.append(g), episode_returns.append(total)
+    q, g = np.concatenate(q_values), np.concatenate(returns)
+    mean_return = float(g.mean())
+    return {
+        "states": len(g),
+        "episode_return": float(np.mean(episode_returns)),
+        "mean_discounted_return": mean_return,
+        "bias_critic1": float((q[:, 0] - g).mean()),
+        "bias_target": float((q.min(axis=1) - g).mean()),
+        "relative_bias_critic1": float((q[:, 0] - g).mean() / mean_return),
+        "relative_bias_target": float((q.min(axis=1) - g).mean() / mean_return),
+    }
+
+
+def main() -> None:
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_d4td3.zoo import register_all
+
+    th.set_num_threads(1)
+    register_all()
+    rows, results = [], []
+    for suite_name in BIAS_SUITES:
+        suite = SUITES[suite_name]
+        for algo in suite.algos:
+            for seed in suite.seeds:
+                folder = run_dir(suite_name, algo, ENV_ID, seed)
+                if not (folder / "result.json").is_file():
+                    continue
+                result = json.loads((folder / "result.json").read_text())
+                model = ALGOS[suite.base_algo(algo)].load(folder / f"{ENV_ID}.zip", device="cpu")
+                assert model.gamma == GAMMA, f"{folder}: gamma {model.gamma}, HORIZON assumes {GAMMA}"
+                entry = {"suite": suite_name, "algo": algo, "seed": seed, "n_critics": model.critic.n_critics}
+                entry.update(run_bias(model), final_eval=float(np.mean(result["evals"]["results"][-1])))
+                results.append(entry)
+                rows.append(
+                    f"| {algo} | {seed} | {entry['n_critics']} | {entry['final_eval']:.0f} | {entry['episode_return']:.0f} "
+                    f"| {entry['mean_discounted_return']:.1f} | {100 * entry['relative_bias_critic1']:+.0f} % "
+                    f"| {100 * entry['relative_bias_target']:+.0f} % |"
+                )
+                print(rows[-1], flush=True)
+    table = (
+        f"# Critic bias on {ENV_ID}: Q(s, pi(s)) against the discounted return that followed\n\n"
+        f"Final models of the ablation and bf16 D4TD3 (`mujoco_bf16`: the full algorithm) runs, {EPISODES} "
+        f"deterministic episodes each (seeds 0-{EPISODES - 1}); the last {HORIZON} states of a truncated episode left "
+        "out. Bias: mean over states of Q - G, over the mean G; target: the minimum over critics (the value the "
+        "critics bootstrap from). Final eval: the run's last evaluation (mean of 10 episodes).\n\n"
+        "| run | seed | critics | final eval | return here | mean G | bias, critic 1 | bias, target |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
+    )
+    write_results("critic_bias", {"env_id": ENV_ID, "episodes": EPISODES, "horizon": HORIZON, "runs": results}, table)
+
+
+if __name__ == "__main__":
+    main()
