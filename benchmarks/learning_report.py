@@ -164,29 +164,38 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
     return summary
 
 
+#: a Hopper evaluation at or above this return is a hopping gait, past the ~300 plateau of standing and lunging
+ESCAPE_RETURN = 1000
+
+
 def ablation_report(results: list[dict], pending: list[str]) -> dict:
-    """Final and mean evaluation of each variant; the mujoco suite's full d4td3 and d4pg (if finished) as references."""
+    """Final and mean evaluation of each variant, and how many seeds ever evaluated at :data:`ESCAPE_RETURN`; the
+    mujoco suite's full d4td3, d4pg and SB3's td3 (if finished) as references."""
     spec = SUITES["ablation"]
     env_id = spec.envs[0]
-    references = [r for r in load("mujoco")[0] if r["env_id"] == env_id and r["algo"] in ("d4td3", "d4pg")]
+    references = {"td3", "d4td3", "d4pg"}
+    reference_runs = [r for r in load("mujoco")[0] if r["env_id"] == env_id and r["algo"] in references]
     rows, summary, curves = [], {}, {}
-    for label in ("d4td3", *spec.algos, "d4pg"):
-        runs = [r for r in (references if label in ("d4td3", "d4pg") else results) if r["algo"] == label]
+    for label in ("td3", "d4td3", *spec.algos, "d4pg"):
+        runs = [r for r in (reference_runs if label in references else results) if r["algo"] == label]
         if not runs:
             continue
         curves[label] = eval_curves(runs)
-        name = f"{label} (mujoco suite, reference)" if label in ("d4td3", "d4pg") else label
+        name = f"{label} (mujoco suite, reference)" if label in references else label
         change = ", ".join(f"{k}={v!r}" for k, v in spec.variants.get(label, ("", {}))[1].items()) or "none"
         row, summary[label] = eval_row(name, runs, curves[label][1])
-        rows.append(row.replace(f"| {name} |", f"| {name} | {change} |", 1))
+        escaped = int((curves[label][1].max(axis=1) >= ESCAPE_RETURN).sum())
+        summary[label]["seeds_escaped"] = escaped
+        rows.append(row.replace(f"| {name} |", f"| {name} | {change} |", 1) + f" {escaped} of {len(runs)} |")
     plot_evals("learning_ablation", f"{env_id}: D4TD3 minus one part, D4PG plus one of TD3's", curves)
     table = (
         f"# Ablation: {env_id}, {spec.n_timesteps // 1000}k steps, net [256, 256]\n\n"
         "D4TD3 with one part removed at a time, D4PG with one of TD3's parts added at a time (each algorithm's yml "
         f"otherwise). Deterministic evaluation every {spec.eval_freq} steps on {spec.eval_episodes} episodes; final = "
-        "the last evaluation, mean ± std over seeds. Curves: `learning_ablation.png`.\n\n"
-        "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run | CPU min/run |\n"
-        "|---|---|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
+        "the last evaluation, mean ± std over seeds; escaped: the seeds with an evaluation at or above "
+        f"{ESCAPE_RETURN} (a hopping gait, past the ~300 plateau) at any point. Curves: `learning_ablation.png`.\n\n"
+        "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run | CPU min/run | escaped |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
     write_report("learning_ablation", table, summary, results, pending)
     return summary

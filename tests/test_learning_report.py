@@ -111,14 +111,16 @@ def _evals(*finals):
 def test_ablation_table_per_variant_with_the_mujoco_references(folders):
     _finish("mujoco", "d4td3", "Hopper-v5", 0, evals=_evals(300.0, 300.0))
     _finish("ablation", "d4td3-no_delay", "Hopper-v5", 0, evals=_evals(100.0, 300.0))
-    _finish("ablation", "d4td3-no_delay", "Hopper-v5", 1, evals=_evals(500.0, 700.0))
+    escaped_first = {**_evals(500.0, 700.0), "results": [[1000.0, 1200.0], [500.0, 700.0]]}  # 1100, then back to 600
+    _finish("ablation", "d4td3-no_delay", "Hopper-v5", 1, evals=escaped_first)
     learning_report.main()
     table = (folders[1] / "learning_ablation.md").read_text()
-    assert "| d4td3 (mujoco suite, reference) | none | 1 | 300 (1 seed) | 150 | 10 |" in table
-    assert "| d4td3-no_delay | policy_delay=1 | 2 | 400 ± 200 | 200 | 10 |" in table  # finals 200, 600
+    assert "| d4td3 (mujoco suite, reference) | none | 1 | 300 (1 seed) | 150 | 10 | - | 0 of 1 |" in table
+    # finals 200, 600; mean over evaluations (1 + 200 + 1100 + 600) / 4; escaped: the seed that was at 1100
+    assert "| d4td3-no_delay | policy_delay=1 | 2 | 400 ± 200 | 475 | 10 | - | 1 of 2 |" in table
     assert "d4pg-twin Hopper-v5 seed 0 (not finished)" in table and (folders[1] / "learning_ablation.png").is_file()
     summary = json.loads((folders[1] / "learning_ablation.json").read_text())["summary"]
-    assert summary["d4td3-no_delay"]["final_per_seed"] == [200.0, 600.0]
+    assert summary["d4td3-no_delay"]["final_per_seed"] == [200.0, 600.0] and summary["d4td3-no_delay"]["seeds_escaped"] == 1
 
 
 def test_bf16_curves_against_the_fp32_seeds_band(folders):
