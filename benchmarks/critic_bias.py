@@ -1,6 +1,7 @@
 """Critic bias on Hopper-v5: each saved run's Q(s, pi(s)) against the discounted return that actually followed.
 
-Run from the repository root: ``python -m benchmarks.critic_bias`` (about a minute per run).
+Run from the repository root: ``python -m benchmarks.critic_bias`` (seconds per run). It needs the runs' saved models,
+which git does not keep (``*.zip`` is ignored): it runs on the machine that made the runs.
 
 The Hopper question of issue 15: D4TD3 stays near 300 where D4PG leaves it. TD3's parts make the critic pessimistic
 on purpose (clipped double Q, target smoothing); this measures by how much. For every finished run of the suites

@@ -166,3 +166,23 @@ def test_the_compiled_kernel_is_built():
     if native.pure_python():
         pytest.skip(f"{native.PURE_PYTHON_VAR} is set")
     assert quantile_huber._native_kernel() is not None
+
+
+@pytest.mark.parametrize("native_kernel", [False, True], ids=["torch", "native"])
+def test_quantile_huber_loss_matches_sb3_contribs_tqc_loss(native_kernel, monkeypatch):
+    """A peer's result: sb3-contrib's TQC loss is mean_{b,k,j} sum_i rho, ours mean_b sum_k mean_ij rho, so
+    TQC's = ours * N / K, in value and in gradient, on TQC's own pooled and truncated target."""
+    from sb3_contrib.common.utils import quantile_huber_loss as tqc_loss
+
+    if native_kernel and quantile_huber._native_kernel() is None:
+        pytest.skip("the compiled kernel is not built (test_install checks that the locked install has it)")
+    monkeypatch.setattr(quantile_huber, "_NATIVE", [quantile_huber._native_kernel() if native_kernel else None])
+    batch, n_critics, n_quantiles = 16, 2, 25
+    current = th.randn(batch, n_critics, n_quantiles, generator=th.Generator().manual_seed(0)) * 3
+    target = reduce_twin_quantiles(current.detach() + 0.5, "truncate", n_drop_per_net=2)  # (batch, 46), sorted
+    ours_input, peer_input = current.clone().requires_grad_(True), current.clone().requires_grad_(True)
+    ours = quantile_huber_loss(ours_input, target).mean() * n_quantiles / n_critics
+    peer = tqc_loss(peer_input, target.unsqueeze(1), sum_over_quantiles=True)
+    ours.backward(), peer.backward()
+    th.testing.assert_close(ours, peer, rtol=1e-5, atol=0)
+    th.testing.assert_close(ours_input.grad, peer_input.grad, rtol=1e-5, atol=1e-8)
