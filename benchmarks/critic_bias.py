@@ -128,6 +128,14 @@ def main() -> None:
         "| run | seed | critics | final eval | return here | mean G | bias, critic 1 | bias, target |\n"
         "|---|---:|---:|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
+    # the question: twin critics (clipped double Q) against one critic
+    groups = {}
+    for entry in results:
+        groups.setdefault(entry["n_critics"], []).append(entry["relative_bias_target"])
+    table += "\nMedian bias of the target, by number of critics: " + "; ".join(
+        f"{n}: {100 * np.median(biases):+.0f} % over {len(biases)} runs" for n, biases in sorted(groups.items())
+    )
+    table += ".\n"
     write_results("critic_bias", {"env_id": ENV_ID, "episodes": EPISODES, "horizon": HORIZON, "runs": results}, table)
 
 
