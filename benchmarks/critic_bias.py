@@ -68,9 +68,9 @@ def play(model, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
         obs, reward, terminated, truncated, _ = env.step(action)
         rewards.append(float(reward))
     env.close()
-    kept = len(rewards) - (HORIZON if truncated and not terminated else 0)
+    kept = max(len(rewards) - (HORIZON if truncated and not terminated else 0), 0)
     returns = discounted_returns(np.array(rewards), model.gamma)
-    return np.array(q_values)[: max(kept, 0)], returns[: max(kept, 0)], float(sum(rewards))
+    return np.array(q_values)[:kept], returns[:kept], float(sum(rewards))
 
 
 def run_bias(model) -> dict:
@@ -81,14 +81,15 @@ def run_bias(model) -> dict:
         q_values.append(q), returns.append(g), episode_returns.append(total)
     q, g = np.concatenate(q_values), np.concatenate(returns)
     mean_return = float(g.mean())
+    bias_critic1, bias_target = float((q[:, 0] - g).mean()), float((q.min(axis=1) - g).mean())
     return {
         "states": len(g),
         "episode_return": float(np.mean(episode_returns)),
         "mean_discounted_return": mean_return,
-        "bias_critic1": float((q[:, 0] - g).mean()),
-        "bias_target": float((q.min(axis=1) - g).mean()),
-        "relative_bias_critic1": float((q[:, 0] - g).mean() / mean_return),
-        "relative_bias_target": float((q.min(axis=1) - g).mean() / mean_return),
+        "bias_critic1": bias_critic1,
+        "bias_target": bias_target,
+        "relative_bias_critic1": bias_critic1 / mean_return,
+        "relative_bias_target": bias_target / mean_return,
     }
 
 
