@@ -65,8 +65,7 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
             runs = [r for r in results if r["env_id"] == env_id and r["algo"] == algo]
             if not runs:
                 continue
-            steps = np.array(runs[0]["evals"]["timesteps"])
-            curves = np.array([np.mean(r["evals"]["results"], axis=1) for r in runs])  # (seeds, evals)
+            steps, curves = eval_curves(runs)  # curves: (seeds, evals)
             row, summary[f"{env_id}/{algo}"] = eval_row(f"{env_id} | {algo}", runs, curves)
             rows.append(row)
             mean, std = curves.mean(axis=0), curves.std(axis=0)
