@@ -1,7 +1,9 @@
 """Critic bias on Hopper-v5: each saved run's Q(s, pi(s)) against the discounted return that actually followed.
 
 Run from the repository root: ``python -m benchmarks.critic_bias`` (seconds per run). It needs the runs' saved models,
-which git does not keep (``*.zip`` is ignored): it runs on the machine that made the runs.
+which git does not keep (``*.zip`` is ignored): it runs on the machine that made the runs. A run whose model is not
+on this machine keeps the entry measured where it was (from the committed JSON), as long as its final evaluation is
+still the same run's.
 
 The Hopper question of issue 15: D4TD3 stays near 300 where D4PG leaves it. TD3's parts make the critic pessimistic
 on purpose (clipped double Q, target smoothing); this measures by how much. For every finished run of the suites
@@ -25,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from benchmarks.common import write_results
+from benchmarks.common import RESULTS, machine_info, write_results
 from benchmarks.learning_config import SUITES, run_dir
 
 #: the suites whose Hopper runs keep their final models: the ablation, and bf16 D4TD3 (the full algorithm)
@@ -93,6 +95,28 @@ def run_bias(model) -> dict:
     }
 
 
+def earlier_entries() -> dict[tuple[str, str, int], dict]:
+    """The committed measurement's entries, by (suite, algo, seed), each with the date it was measured on.
+
+    Git keeps no models: a run made on another machine is measured there, and its entry is carried from then.
+    """
+    path = RESULTS / "critic_bias.json"
+    if not path.is_file():
+        return {}
+    data = json.loads(path.read_text())
+    return {(e["suite"], e["algo"], e["seed"]): {"measured": data["machine"]["date"], **e} for e in data["runs"]}
+
+
+def table_row(entry: dict) -> str:
+    """One entry's row of the markdown table."""
+    return (
+        f"| {entry['algo']} | {entry['seed']} | {entry['n_critics']} | {entry['final_eval']:.0f} "
+        f"| {entry['episode_return']:.0f} | {entry['mean_discounted_return']:.1f} "
+        f"| {100 * entry['relative_bias_critic1']:+.0f} % | {100 * entry['relative_bias_target']:+.0f} % "
+        f"| {entry['measured'][:10]} |"
+    )
+
+
 def main() -> None:
     from rl_zoo3.utils import ALGOS
 
@@ -100,7 +124,7 @@ def main() -> None:
 
     th.set_num_threads(1)
     register_all()
-    rows, results = [], []
+    earlier, results, missing, today = earlier_entries(), [], [], machine_info()["date"]
     for suite_name in BIAS_SUITES:
         suite = SUITES[suite_name]
         for algo in suite.algos:
@@ -109,26 +133,33 @@ def main() -> None:
                 if not (folder / "result.json").is_file():
                     continue
                 result = json.loads((folder / "result.json").read_text())
+                final_eval = float(np.mean(result["evals"]["results"][-1]))
+                if not (folder / f"{ENV_ID}.zip").is_file():
+                    carried = earlier.get((suite_name, algo, seed))
+                    # an entry of an earlier run under the same name (since redone) is not this run's
+                    if carried is not None and math.isclose(carried["final_eval"], final_eval):
+                        results.append(carried)
+                    else:
+                        missing.append(f"{algo} seed {seed}")
+                    continue
                 model = ALGOS[suite.base_algo(algo)].load(folder / f"{ENV_ID}.zip", device="cpu")
                 assert model.gamma == GAMMA, f"{folder}: gamma {model.gamma}, HORIZON assumes {GAMMA}"
                 entry = {"suite": suite_name, "algo": algo, "seed": seed, "n_critics": model.critic.n_critics}
-                entry.update(run_bias(model), final_eval=float(np.mean(result["evals"]["results"][-1])))
+                entry.update(run_bias(model), final_eval=final_eval, measured=today)
                 results.append(entry)
-                rows.append(
-                    f"| {algo} | {seed} | {entry['n_critics']} | {entry['final_eval']:.0f} | {entry['episode_return']:.0f} "
-                    f"| {entry['mean_discounted_return']:.1f} | {100 * entry['relative_bias_critic1']:+.0f} % "
-                    f"| {100 * entry['relative_bias_target']:+.0f} % |"
-                )
-                print(rows[-1], flush=True)
+                print(table_row(entry), flush=True)
     table = (
         f"# Critic bias on {ENV_ID}: Q(s, pi(s)) against the discounted return that followed\n\n"
         f"Final models of the ablation and bf16 D4TD3 (`mujoco_bf16`: the full algorithm) runs, {EPISODES} "
         f"deterministic episodes each (seeds 0-{EPISODES - 1}); the last {HORIZON} states of a truncated episode left "
         "out. Bias: mean over states of Q - G, over the mean G; target: the minimum over critics (the value the "
-        "critics bootstrap from). Final eval: the run's last evaluation (mean of 10 episodes).\n\n"
-        "| run | seed | critics | final eval | return here | mean G | bias, critic 1 | bias, target |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
+        "critics bootstrap from). Final eval: the run's last evaluation (mean of 10 episodes). Measured: the day its "
+        "model was played, on the machine that made the run (git keeps no models; a row made earlier is carried).\n\n"
+        "| run | seed | critics | final eval | return here | mean G | bias, critic 1 | bias, target | measured |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|\n" + "\n".join(table_row(entry) for entry in results) + "\n"
     )
+    if missing:
+        table += "\nNot measured (the run's model is not on this machine): " + ", ".join(missing) + ".\n"
     # the question: twin critics (clipped double Q) against one critic
     groups = {}
     for entry in results:
@@ -137,7 +168,8 @@ def main() -> None:
         f"{n}: {100 * np.median(biases):+.0f} % over {len(biases)} runs" for n, biases in sorted(groups.items())
     )
     table += ".\n"
-    write_results("critic_bias", {"env_id": ENV_ID, "episodes": EPISODES, "horizon": HORIZON, "runs": results}, table)
+    data = {"env_id": ENV_ID, "episodes": EPISODES, "horizon": HORIZON, "runs": results, "not_measured": missing}
+    write_results("critic_bias", data, table)
 
 
 if __name__ == "__main__":
