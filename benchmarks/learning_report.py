@@ -186,7 +186,11 @@ def ablation_report(results: list[dict], pending: list[str]) -> dict:
         escaped = int((curves[label][1].max(axis=1) >= ESCAPE_RETURN).sum())
         summary[label]["seeds_escaped"] = escaped
         rows.append(row.replace(f"| {name} |", f"| {name} | {change} |", 1) + f" {escaped} of {len(runs)} |")
-    plot_evals("learning_ablation", f"{env_id}: D4TD3 minus one part, D4PG plus one of TD3's", curves)
+    panels = {
+        "D4TD3 minus one part": [label for label in curves if label in ("td3", "d4td3") or label.startswith("d4td3-")],
+        "D4PG plus one of TD3's parts": [label for label in curves if label == "d4pg" or label.startswith("d4pg-")],
+    }
+    plot_evals("learning_ablation", f"{env_id}: which of TD3's parts holds the ~300 plateau", curves, panels=panels)
     table = (
         f"# Ablation: {env_id}, {spec.n_timesteps // 1000}k steps, net [256, 256]\n\n"
         "D4TD3 with one part removed at a time, D4PG with one of TD3's parts added at a time (each algorithm's yml "

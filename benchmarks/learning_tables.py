@@ -69,29 +69,46 @@ def eval_curves(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return np.array(runs[0]["evals"]["timesteps"]), np.array([np.mean(r["evals"]["results"], axis=1) for r in runs])
 
 
-def plot_evals(name: str, title: str, curves: dict[str, tuple[np.ndarray, np.ndarray]], band: str | None = None) -> None:
-    """Mean ± std of each label's seeds (``band``: that label's min-max instead, each other seed its own line)."""
+def plot_evals(
+    name: str,
+    title: str,
+    curves: dict[str, tuple[np.ndarray, np.ndarray]],
+    band: str | None = None,
+    panels: dict[str, list[str]] | None = None,
+) -> None:
+    """Mean ± std of each label's seeds (``band``: that label's min-max instead, each other seed its own line).
+
+    :param panels: subplot title -> the labels it shows, side by side under ``title`` (default: one plot of all); a
+        mean curve keeps its label's colour in every panel
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for label, (steps, values) in curves.items():
-        if label == band:
-            ax.fill_between(steps, values.min(axis=0), values.max(axis=0), alpha=0.25, label=f"{label} min-max")
-        elif band is not None:
-            for i, curve in enumerate(values):
-                ax.plot(steps, curve, label=f"{label} (run {i + 1})")
-        else:
-            ax.plot(steps, values.mean(axis=0), label=f"{label} ({len(values)} seeds)")
-            ax.fill_between(
-                steps, values.mean(axis=0) - values.std(axis=0), values.mean(axis=0) + values.std(axis=0), alpha=0.15
-            )
-    ax.set(title=title, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
-    ax.grid(alpha=0.3)
-    if ax.lines or ax.collections:
-        ax.legend(fontsize=7)
+    panels = panels or {title: list(curves)}
+    palette = plt.get_cmap("tab10" if len(curves) <= 10 else "tab20").colors
+    colours = {label: palette[i % len(palette)] for i, label in enumerate(curves)}
+    fig, axes = plt.subplots(1, len(panels), figsize=(8 * len(panels) ** 0.75, 4.5), sharey=True, squeeze=False)
+    for ax, (panel, labels) in zip(axes[0], panels.items(), strict=True):
+        for label in labels:
+            steps, values = curves[label]
+            if label == band:
+                ax.fill_between(steps, values.min(axis=0), values.max(axis=0), alpha=0.25, label=f"{label} min-max")
+            elif band is not None:
+                for i, curve in enumerate(values):
+                    ax.plot(steps, curve, label=f"{label} (run {i + 1})")
+            else:
+                mean, std = values.mean(axis=0), values.std(axis=0)
+                ax.plot(steps, mean, color=colours[label], label=f"{label} ({len(values)} seeds)")
+                ax.fill_between(steps, mean - std, mean + std, alpha=0.15, color=colours[label])
+        ax.set(title=panel, xlabel="environment steps")
+        ax.grid(alpha=0.3)
+        if ax.lines or ax.collections:
+            ax.legend(fontsize=7)
+    axes[0][0].set(ylabel="evaluation return (10 episodes)")
+    if len(panels) > 1:
+        fig.suptitle(title)
     fig.tight_layout()
     common.RESULTS.mkdir(parents=True, exist_ok=True)
     fig.savefig(common.RESULTS / f"{name}.png", dpi=110)
