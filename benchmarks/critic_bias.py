@@ -107,6 +107,17 @@ def earlier_entries() -> dict[tuple[str, str, int], dict]:
     return {(e["suite"], e["algo"], e["seed"]): {"measured": data["machine"]["date"], **e} for e in data["runs"]}
 
 
+def carried(earlier: dict[tuple[str, str, int], dict], key: tuple[str, str, int], final_eval: float) -> dict | None:
+    """Run ``key``'s earlier entry, if it is this run's: an earlier run under the same name, since redone, ends at
+    another final evaluation.
+
+    :param earlier: :func:`earlier_entries`
+    :param final_eval: the run's final evaluation now
+    """
+    entry = earlier.get(key)
+    return entry if entry is not None and math.isclose(entry["final_eval"], final_eval) else None
+
+
 def table_row(entry: dict) -> str:
     """One entry's row of the markdown table."""
     return (
@@ -135,12 +146,11 @@ def main() -> None:
                 result = json.loads((folder / "result.json").read_text())
                 final_eval = float(np.mean(result["evals"]["results"][-1]))
                 if not (folder / f"{ENV_ID}.zip").is_file():
-                    carried = earlier.get((suite_name, algo, seed))
-                    # an entry of an earlier run under the same name (since redone) is not this run's
-                    if carried is not None and math.isclose(carried["final_eval"], final_eval):
-                        results.append(carried)
-                    else:
+                    entry = carried(earlier, (suite_name, algo, seed), final_eval)
+                    if entry is None:
                         missing.append(f"{algo} seed {seed}")
+                    else:
+                        results.append(entry)
                     continue
                 model = ALGOS[suite.base_algo(algo)].load(folder / f"{ENV_ID}.zip", device="cpu")
                 assert model.gamma == GAMMA, f"{folder}: gamma {model.gamma}, HORIZON assumes {GAMMA}"
