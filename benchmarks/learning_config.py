@@ -37,8 +37,8 @@ class Suite:
     :param seeds: the suite's seeds (default: :data:`SEEDS`)
     :param keep_checkpoint: keep the final checkpoint, so that a later, larger ``n_timesteps`` goes on from it
     :param precision: D4TD3's and D4PG's ``precision`` for every run of the suite (None: the yml's); a variant's
-        own ``precision`` wins. The suites made before the L2M ymls moved to bf16 pin ``"fp32"``, so that a rerun
-        reproduces them
+        own ``precision`` wins. Each L2M suite pins the precision its runs were made in (the ymls' ``"auto"`` depends
+        on the machine), so that a rerun reproduces them
     """
 
     envs: tuple[str, ...]
@@ -113,9 +113,9 @@ SUITES = {
         env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
         precision="fp32",  # made before the L2M ymls moved to bf16
     ),
-    # issue 15: D4TD3 on the 3D walker (the yml's precision: bf16), 300k updates; the checkpoint stays, so raising
-    # n_timesteps (2_211_000: 1M updates, less the 10 its resume lost before checkpoints moved after their rollout's
-    # updates) goes on from it in a later session
+    # issue 15: D4TD3 on the 3D walker in bf16 (the yml's precision then; now "auto"), 300k updates; the checkpoint
+    # stays, so raising n_timesteps (2_211_000: 1M updates, less the 10 its resume lost before checkpoints moved after
+    # their rollout's updates) goes on from it in a later session
     "l2m_long": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3",),
@@ -126,6 +126,7 @@ SUITES = {
         env_kwargs={"model": "3D", "dynamics": L2M_DYNAMICS},
         seeds=(0,),
         keep_checkpoint=True,
+        precision="bf16",
     ),
     # issue 15: which of D4TD3's parts hold it near 300 on Hopper (the mujoco suite's d4td3 and d4pg: references)
     "ablation": Suite(

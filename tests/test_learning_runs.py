@@ -120,8 +120,9 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
         model, _ = build_model("d4td3", entry, suite, 0, env)
         assert model.policy.net_arch == [512, 512, 256] and model.gradient_steps == 10 and model.learning_starts == 11_000
         assert model.buffer_size == suite.n_timesteps
-        # the yml trains L2M in bf16; l2m2d's runs were made in fp32 and the suite pins it (SB3's TD3: no argument)
-        assert entry["precision"] == "bf16" and model.precision == "fp32"
+        # the yml trains L2M in "auto" (bf16 where native); l2m2d's runs were made in fp32 and the suite pins it (SB3's
+        # TD3: no argument)
+        assert entry["precision"] == "auto" and model.precision == "fp32"
         td3, td3_kwargs = build_model("td3", load_hyperparams("td3", "L2MWalkAround-v0"), suite, 0, env)
         assert "precision" not in td3_kwargs and type(td3).__name__ == "TD3"
         model, _ = build_model("d4td3", entry, SUITES["l2m_long"], 0, env)

@@ -10,13 +10,15 @@ import pytest
 import torch as th
 
 from sb3_d4td3 import D4PG, D4TD3
+from sb3_d4td3.distributed.learner import cpu_actor_state
+from sb3_d4td3.distributed.sampler import Sampler, SamplerSpec
 
 SMALL = {"learning_starts": 50, "batch_size": 32, "n_quantiles": 11, "policy_kwargs": {"net_arch": [32, 32]}, "seed": 0}
 
 
 @pytest.mark.parametrize("value", ["fp16", "float32", None, 16])
 def test_bad_precision_names_the_argument(value):
-    with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16'\)"):
+    with pytest.raises(ValueError, match=r"precision must be one of \('fp32', 'bf16', 'auto'\)"):
         D4TD3("MlpPolicy", "Pendulum-v1", precision=value)
 
 
@@ -31,6 +33,38 @@ def test_bf16_warns_on_a_cpu_without_native_bfloat16(native, tmp_path, monkeypat
         D4TD3.load(tmp_path / "model.zip", device="cpu")  # a load in bf16 warns too
     messages = [str(w.message) for w in caught if "no native bfloat16" in str(w.message)]
     assert len(messages) == (0 if native else 2) and all('precision="fp32"' in m for m in messages)
+
+
+def test_auto_is_bf16_where_native_and_chosen_again_where_the_model_is_loaded(tmp_path, monkeypatch):
+    def cpu(native: bool) -> None:
+        monkeypatch.setattr(th.cpu, "get_capabilities", lambda: {"amx_bf16": False, "avx512_bf16": native})
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "auto" never warns: it never emulates
+        cpu(native=True)
+        model = D4TD3("MlpPolicy", "Pendulum-v1", precision="auto", device="cpu", **SMALL)
+        assert model.precision == "auto" and model.policy.precision == "bf16"
+        assert model.policy.online_shadows()[0] is not None  # the bf16 machinery, not only a label
+        model.save(tmp_path / "model.zip")
+        cpu(native=False)
+        loaded = D4TD3.load(tmp_path / "model.zip", device="cpu")
+        assert loaded.precision == "auto" and loaded.policy.precision == "fp32"
+        assert loaded.policy.online_shadows() == (None, None)
+        fresh = D4TD3("MlpPolicy", "Pendulum-v1", precision="auto", device="cpu", **SMALL)
+        assert fresh.policy.precision == "fp32"
+        # a sampler chooses for its own CPU (the learner's device can be a GPU), from the bf16 learner's spec
+        spec = SamplerSpec(
+            env_fns=[lambda: gym.make("Pendulum-v1")],
+            policy_class=type(model.policy),
+            policy_kwargs=model.policy._get_constructor_parameters(),
+            actor_state=cpu_actor_state(model),
+            precision=model.precision,
+        )
+        sampler = Sampler(spec, 0)
+        assert sampler.policy.precision == "fp32"
+        th.testing.assert_close(sampler.policy.actor.state_dict(), model.actor.state_dict(), rtol=0, atol=0)
+        sampler.env.close()
+    th.testing.assert_close(loaded.policy.state_dict(), model.policy.state_dict(), rtol=0, atol=0)  # float32 masters
 
 
 @pytest.mark.parametrize("algo", [D4TD3, D4PG])

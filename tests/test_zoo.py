@@ -260,7 +260,8 @@ def test_train_as_written_d4td3(l2m_logs):
     assert config["n_quantiles"] == 101 and config["n_steps"] == 5 and config["prioritized_replay"] is True
     assert config["replay_buffer_kwargs"] == "dict(alpha=0.6, beta0=0.4)" and config["twin_reduction"] == "lower_mean"
     assert config["env_kwargs"] == {"max_episode_steps": 1000} and config["n_timesteps"] == 2211000
-    assert config["precision"] == "bf16"  # parity with fp32 at half the CPU time per update (learning_l2m2d_bf16.md)
+    # bf16 where the CPU multiplies it natively: parity with fp32 at half the CPU time per update (learning_l2m2d_bf16.md)
+    assert config["precision"] == "auto"
 
 
 @pytest.mark.slow

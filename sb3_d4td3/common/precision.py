@@ -1,4 +1,5 @@
-"""Compute precision of the networks' forward and backward passes: ``"fp32"`` or ``"bf16"`` (mixed precision).
+"""Compute precision of the networks' forward and backward passes: ``"fp32"`` or ``"bf16"`` (mixed precision), or
+``"auto"`` for a model: bf16 where the device multiplies bfloat16 natively, else fp32.
 
 With ``"bf16"`` the matmuls run in bfloat16 (AMX or AVX512-BF16 on recent x86 CPUs, tensor cores on GPUs) through
 :func:`torch.autocast`; everything that accumulates stays in float32: master weights, optimizer state, target
@@ -19,13 +20,28 @@ from torch import nn
 
 from sb3_d4td3.common.bf16_adam import adam_step, supports
 
+#: what a network computes in
 PRECISIONS = ("fp32", "bf16")
+#: what a model accepts: ``"auto"`` is ``"bf16"`` on a device with native bfloat16 matmuls, else ``"fp32"``
+MODEL_PRECISIONS = (*PRECISIONS, "auto")
 
 
-def check_precision(precision: Any) -> str:
-    """:return: ``precision`` if it is one of :data:`PRECISIONS`; else a ValueError naming the argument."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+def check_precision(precision: Any, allowed: tuple[str, ...] = PRECISIONS) -> str:
+    """:return: ``precision`` if it is one of ``allowed``; else a ValueError naming the argument."""
+    if precision not in allowed:
+        raise ValueError(f"precision must be one of {allowed}, got {precision!r}")
+    return precision
+
+
+def resolve_precision(precision: str, device: th.device | str) -> str:
+    """The precision a model's networks compute in: ``"auto"`` is ``"bf16"`` where :func:`native_bf16`, else
+    ``"fp32"`` (emulated bfloat16 matmuls run 10-20x slower than float32); the others are themselves.
+
+    :param precision: one of :data:`MODEL_PRECISIONS`
+    :param device: the device of the networks
+    """
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
     return precision
 
 

@@ -7,7 +7,7 @@ from typing import Any
 
 from sb3_d4td3.common.checks import check_int
 from sb3_d4td3.common.losses import TWIN_REDUCTIONS, check_quantiles_to_drop
-from sb3_d4td3.common.precision import check_precision
+from sb3_d4td3.common.precision import MODEL_PRECISIONS, check_precision
 
 ACTOR_CRITICS = ("lower_mean", "first")
 
@@ -44,4 +44,4 @@ def validate_arguments(args: dict[str, Any]) -> None:
             raise ValueError(f"{name} must be {allowed}, got {args[name]!r}")
     if args["twin_reduction"] == "truncate":
         check_quantiles_to_drop(args["top_quantiles_to_drop_per_net"], args["n_quantiles"])
-    check_precision(args["precision"])
+    check_precision(args["precision"], MODEL_PRECISIONS)

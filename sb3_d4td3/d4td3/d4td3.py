@@ -24,7 +24,14 @@ from sb3_d4td3.common.buffers import NStepPrioritizedReplayBuffer
 from sb3_d4td3.common.dict_buffers import DictNStepPrioritizedReplayBuffer, DictNStepReplayBuffer
 from sb3_d4td3.common.losses import quantile_huber_loss, quantile_midpoints, reduce_twin_quantiles
 from sb3_d4td3.common.nested_dict import FlattenNestedDict, is_nested_dict
-from sb3_d4td3.common.precision import Bfloat16Shadows, float32_matmuls, native_bf16, optimizer_step, swapped
+from sb3_d4td3.common.precision import (
+    Bfloat16Shadows,
+    float32_matmuls,
+    native_bf16,
+    optimizer_step,
+    resolve_precision,
+    swapped,
+)
 from sb3_d4td3.common.safe_io import atomic_save
 from sb3_d4td3.common.soft_update import soft_update
 from sb3_d4td3.d4td3.checks import validate_arguments
@@ -113,12 +120,14 @@ class D4TD3(TD3):
     :param exploration_noise: std of the default Gaussian exploration noise, in the action space scaled to [-1, 1]
         (>= 0; 0 turns it off); used only when ``action_noise`` is ``None``
     :param priority_epsilon: added to ``|TD error|`` so that no priority is zero (> 0)
-    :param precision: compute precision of the actor's and critics' forward and backward passes: ``"fp32"`` or
+    :param precision: compute precision of the actor's and critics' forward and backward passes: ``"fp32"``,
         ``"bf16"`` (bfloat16 autocast; master weights, Adam state, target networks, targets, the loss's
         accumulation, importance weights and priorities stay float32, and the output layers, whose matmuls
-        multiply in bfloat16, sum and return float32). ``D4TD3.load(path, precision=...)``
-        loads a model saved in one precision to run in the other. ``"bf16"`` warns on a device without native
-        bfloat16 matmuls (a CPU without AMX-BF16 or AVX512-BF16), where it can be slower than ``"fp32"``
+        multiply in bfloat16, sum and return float32) or ``"auto"`` (``"bf16"`` on a device with native bfloat16
+        matmuls, else ``"fp32"``; chosen again wherever the model is loaded; ``policy.precision`` says which).
+        ``D4TD3.load(path, precision=...)`` loads a model saved in one precision to run in another. ``"bf16"``
+        warns on a device without native bfloat16 matmuls (a CPU without AMX-BF16 or AVX512-BF16), where it runs
+        10-20x slower than ``"fp32"``
     :param stats_window_size: episodes averaged in the rollout logs
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard)
     :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``n_critics``, ``n_quantiles``, ...); kept
@@ -220,12 +229,13 @@ class D4TD3(TD3):
         if self.precision == "bf16" and not native_bf16(self.device):
             warnings.warn(
                 f'precision="bf16" on {self.device}, which has no native bfloat16 matmuls (AMX or AVX512-BF16 on a '
-                'CPU): they are emulated and can be slower than float32; precision="fp32" avoids it',
+                'CPU): they are emulated, 10-20x slower than float32; precision="fp32" or "auto" avoids it',
                 stacklevel=2,
             )
         ours = self._configure_replay_buffer()
         policy_kwargs = self.policy_kwargs  # as given: what save() stores and load(policy_kwargs=...) compares
-        built_with = {"n_critics": self.n_critics, "n_quantiles": self.n_quantiles, "precision": self.precision}
+        precision = resolve_precision(self.precision, self.device)  # "auto": for this device (saved as "auto")
+        built_with = {"n_critics": self.n_critics, "n_quantiles": self.n_quantiles, "precision": precision}
         self.policy_kwargs = {**built_with, **policy_kwargs}
         try:
             with warnings.catch_warnings():

@@ -132,6 +132,7 @@ def learn_async(
             actor_state=initial_actor_state,
             action_noise=model.action_noise,
             seed=None if seed is None else seed + i * model.n_envs,
+            precision=model.precision,
         )
 
     pool: SamplerPool

@@ -27,6 +27,8 @@ class SamplerSpec:
     :param actor_state: initial actor weights (CPU tensors), version 0
     :param action_noise: exploration noise (copied; vectorized here for several envs)
     :param seed: seed of the sampler's envs (``seed + j`` for env j), noise and random warm-up actions
+    :param precision: the model's ``precision``: ``"auto"`` is chosen again for the sampler's CPU, which need not
+        be the learner's device (None: ``policy_kwargs``'s)
     """
 
     env_fns: list[Callable[[], gym.Env]]
@@ -35,6 +37,7 @@ class SamplerSpec:
     actor_state: dict[str, Any]
     action_noise: Any = None
     seed: int | None = None
+    precision: str | None = None
 
 
 @dataclass
@@ -72,6 +75,8 @@ class Sampler:
         from stable_baselines3.common.utils import set_random_seed
         from stable_baselines3.common.vec_env import DummyVecEnv
 
+        from sb3_d4td3.common.precision import resolve_precision
+
         limit_threads()  # now that the imports above have loaded torch
         self.index = index
         seed = self._seed(spec.seed)
@@ -80,7 +85,10 @@ class Sampler:
         self.env = DummyVecEnv(spec.env_fns)
         self.env.seed(seed)
         self.env.action_space.seed(seed)
-        self.policy = spec.policy_class(**spec.policy_kwargs).to("cpu")
+        policy_kwargs = spec.policy_kwargs
+        if spec.precision is not None:
+            policy_kwargs = {**policy_kwargs, "precision": resolve_precision(spec.precision, "cpu")}
+        self.policy = spec.policy_class(**policy_kwargs).to("cpu")
         self.policy.set_training_mode(False)
         self.version = -1
         self.set_weights(spec.actor_state, 0)

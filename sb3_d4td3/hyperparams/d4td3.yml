@@ -26,10 +26,10 @@ L2MWalkAround-v0:
   replay_buffer_kwargs: "dict(alpha=0.6, beta0=0.4)"
   buffer_size: 1000000
   batch_size: 256
-  # bf16 passes (float32 masters, Adam state, targets and loss): half the CPU time per update of fp32 on a CPU with
-  # AMX or AVX512-BF16, at parity with fp32 (benchmarks/results/learning_l2m2d_bf16.md); elsewhere it warns, and
-  # -params precision:"'fp32'" turns it off
-  precision: 'bf16'
+  # bf16 passes (float32 masters, Adam state, targets and loss) where the CPU has AMX or AVX512-BF16 (or the GPU
+  # bf16): half the CPU time per update of fp32, at parity with it (benchmarks/results/learning_l2m2d_bf16.md);
+  # fp32 elsewhere, where emulated bf16 runs 10-20x slower. -params precision:"'fp32'" (or 'bf16') pins one
+  precision: 'auto'
   learning_rate: !!float 1e-4
   gamma: 0.99
   tau: 0.005
