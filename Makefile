@@ -42,7 +42,7 @@ lint: install
 	$(VENV)/bin/mypy sb3_d4td3
 
 test: install lint test-mujoco-oldest test-sb3 docs
-	SB3_D4TD3_LOCK=$(LOCK) $(PYTEST) tests
+	SB3_D4TD3_LOCK=$(LOCK) $(PYTEST) --durations=20 tests  # the slowest tests named: where CI time goes
 
 # The Sphinx site, warnings as errors (-E: every page re-read, so no warning hides behind an incremental build).
 docs: install

@@ -132,7 +132,7 @@ def learn_async(
             actor_state=initial_actor_state,
             action_noise=model.action_noise,
             seed=None if seed is None else seed + i * model.n_envs,
-            precision=model.precision,
+            precision=getattr(model, "precision", None),  # D4TD3's; SB3's TD3 has none
         )
 
     pool: SamplerPool
