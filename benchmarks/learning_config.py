@@ -36,6 +36,8 @@ class Suite:
     :param variants: ``{label: (algo, model kwargs)}`` for labels in ``algos`` that are not zoo algorithms
     :param seeds: the suite's seeds (default: :data:`SEEDS`)
     :param keep_checkpoint: keep the final checkpoint, so that a later, larger ``n_timesteps`` goes on from it
+    :param min_updates: a finished run with fewer gradient updates counts as unfinished and is made again from the
+        start (in a folder beside its checkpoints, swapped in when done: until then the old run stays)
     :param precision: D4TD3's and D4PG's ``precision`` for every run of the suite (None: the yml's); a variant's
         own ``precision`` wins. Each L2M suite pins the precision its runs were made in (the ymls' ``"auto"`` depends
         on the machine), so that a rerun reproduces them
@@ -55,6 +57,7 @@ class Suite:
     variants: dict[str, tuple[str, dict[str, Any]]] = field(default_factory=dict)
     seeds: tuple[int, ...] = (0, 1, 2)
     keep_checkpoint: bool = False
+    min_updates: int = 0
     precision: str | None = None
 
     def base_algo(self, label: str) -> str:
@@ -105,9 +108,10 @@ SUITES = {
     "l2m2d": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3", "d4pg", "td3"),  # D4TD3 first: a session that finishes one run finishes the paper's
-        n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps (99,990 in the runs resumed
-        # before checkpoints moved after their rollout's updates: a resume past learning starts lost one training call)
+        n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps
         checkpoint_freq=11_000,
+        min_updates=100_000,  # the runs resumed before checkpoints moved after their rollout's updates made 99,990
+        # (a resume past learning starts lost one training call): those are made again
         test_every_updates=500,
         final_episodes=50,
         env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},

@@ -14,7 +14,9 @@ checkpoint (model, replay buffer, state) is outside the work tree, in
 ``~/.cache/sb3_d4td3/learning/<suite>/<algo>/<env>_<seed + 1>/checkpoint/`` (``$SB3_D4TD3_CHECKPOINTS`` instead of
 ``~/.cache/sb3_d4td3/learning``); a ``checkpoint/`` left in the run's folder by an earlier runner is resumed from.
 A suite with ``keep_checkpoint`` (``l2m_long``) keeps its final checkpoint: raise its ``n_timesteps`` and the same
-command goes on from it (a result.json with fewer steps than the suite's budget counts as unfinished).
+command goes on from it (a result.json with fewer steps than the suite's budget counts as unfinished). A finished
+run short of its suite's ``min_updates`` (``l2m2d``'s resumed runs made 99,990 of 100k) is made again from the start
+in ``redo/`` beside its checkpoints, resumable like any run, and replaces the old run's folder once it is done.
 Evaluations are in ``evaluations.npz`` (the format of SB3's ``EvalCallback``) and Experiment 1's test episodes in
 ``test_episodes.csv``. A resumed run restarts its environments (the episode in progress at the checkpoint is lost)
 and reseeds from the step.
@@ -25,14 +27,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from benchmarks.common import machine_info
-from benchmarks.learning_config import OUT, ROOT, SEEDS, SUITES, jobs, run_dir
-from benchmarks.learning_job import run_job
+from benchmarks.learning_config import OUT, ROOT, SEEDS, SUITES, checkpoint_dir, jobs, run_dir
+from benchmarks.learning_job import latest_checkpoint, run_job
 
 
 def _claim(folder: Path) -> bool:
@@ -56,11 +59,33 @@ def _claim(folder: Path) -> bool:
 
 
 def finished(name: str, folder: Path) -> bool:
-    """Whether the run has a ``result.json`` at the suite's budget (a smaller one: a budget raised since)."""
+    """Whether the run has a ``result.json`` at the suite's budget (a smaller one: a budget raised since) and with
+    the suite's ``min_updates``."""
     path = folder / "result.json"
     if not path.is_file():
         return False
-    return json.loads(path.read_text()).get("n_timesteps", 0) >= SUITES[name].n_timesteps
+    result, suite = json.loads(path.read_text()), SUITES[name]
+    return result.get("n_timesteps", 0) >= suite.n_timesteps and result.get("n_updates", 0) >= suite.min_updates
+
+
+def redo_folder(name: str, algo: str, env_id: str, seed: int, folder: Path) -> Path | None:
+    """Where a run is made again while its old result stays in ``folder`` (``redo/`` beside its checkpoints), or
+    None to run in ``folder`` itself: a run never finished, or one that goes on from its kept checkpoint."""
+    redo = checkpoint_dir(name, algo, env_id, seed) / "redo"
+    if redo.is_dir():  # a redo under way: resume it there
+        return redo
+    if (folder / "result.json").is_file() and latest_checkpoint(checkpoint_dir(name, algo, env_id, seed)) is None:
+        return redo
+    return None
+
+
+def _swap_in(redo: Path, folder: Path) -> None:
+    """Replace the old run's folder by the redone one (the old one is removed only once the new one is in)."""
+    old = folder.with_name(folder.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    folder.rename(old)
+    shutil.move(str(redo), str(folder))
+    shutil.rmtree(old)
 
 
 def worker(suites: list[str], seeds: list[int]) -> None:
@@ -70,8 +95,12 @@ def worker(suites: list[str], seeds: list[int]) -> None:
         if finished(name, folder) or (folder / "error.txt").is_file() or not _claim(folder):
             continue
         try:
-            print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: start", flush=True)
-            run_job(name, algo, env_id, seed, folder)
+            redo = redo_folder(name, algo, env_id, seed, folder)
+            print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: {'redo' if redo else 'start'}", flush=True)
+            if redo is None or not finished(name, redo):  # a redo done but not swapped in: only the swap is left
+                run_job(name, algo, env_id, seed, folder if redo is None else redo)
+            if redo is not None:
+                _swap_in(redo, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: done", flush=True)
         except Exception as error:  # record and go on: one broken run must not stop the others
             (folder / "error.txt").write_text(f"{type(error).__name__}: {error}\n")

@@ -88,6 +88,35 @@ def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy):
     assert longer["n_updates"] == 750 and longer["resumes"] == 1 and longer["evals"]["timesteps"][-1] == 1750
 
 
+def test_a_run_short_of_min_updates_is_made_again_beside_the_old_one(tmp_path, monkeypatch):
+    monkeypatch.setitem(learning_job.SUITES, "tiny", replace(SUITE, min_updates=500))
+    monkeypatch.setenv(learning_config.CHECKPOINTS_VAR, str(tmp_path / "cache"))
+    monkeypatch.setattr(learning_runs, "run_dir", lambda *job: tmp_path / "runs" / "_".join(map(str, job)))
+    folder, cache = tmp_path / "runs" / "tiny_td3_Pendulum-v1_0", checkpoint_dir("tiny", "td3", "Pendulum-v1", 0)
+    learning_runs.worker(["tiny"], [0])
+    made = json.loads((folder / "result.json").read_text())
+    assert made["n_updates"] == 500 and learning_runs.finished("tiny", folder)
+    (folder / "result.json").write_text(json.dumps({**made, "n_updates": 490}))  # as l2m2d's resumed runs: 99,990
+    assert not learning_runs.finished("tiny", folder)
+    with monkeypatch.context() as patch:
+        patch.setattr(learning_job.RunCallback, "save_checkpoint", crash_after(1250))
+        with pytest.raises(KeyboardInterrupt):
+            learning_runs.worker(["tiny"], [0])
+    # cut: the old run is untouched, the redo's results and checkpoint are beside the checkpoints
+    assert json.loads((folder / "result.json").read_text())["n_updates"] == 490
+    assert (cache / "redo" / "test_episodes.csv").is_file() and (cache / "checkpoint" / "state.json").is_file()
+    learning_runs.worker(["tiny"], [0])  # resumes the redo and swaps it in
+    redone = json.loads((folder / "result.json").read_text())
+    assert (
+        redone["n_updates"] == 500
+        and redone["resumes"] == 1
+        and redone["evals"]["results"][:5] == made["evals"]["results"][:5]
+    )
+    assert not (cache / "redo").exists() and not (cache / "checkpoint").exists()
+    assert sorted(p.name for p in folder.parent.iterdir()) == [folder.name]  # no old folder left
+    assert (folder / "Pendulum-v1.zip").is_file() and not (folder / "lock").exists()
+
+
 def test_a_stale_lock_is_taken_over_and_a_live_one_is_not(tmp_path):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     (tmp_path / "lock").write_text(dead.stdout.strip())
@@ -111,7 +140,7 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
     suite = SUITES["l2m2d"]
     assert suite.n_timesteps == 11_000 + 100_000 // 10 * 22 and suite.seeds == (0, 1, 2)
     assert suite.env_kwargs == {"model": "2D", "dynamics": learning_config.L2M_DYNAMICS} and suite.final_episodes == 50
-    assert suite.test_every_updates == 500 and suite.final_max_steps == 2500
+    assert suite.test_every_updates == 500 and suite.final_max_steps == 2500 and suite.min_updates == 100_000
     entry = load_hyperparams("d4td3", "L2MWalkAround-v0")
     env = make_env(entry, "L2MWalkAround-v0", 0, suite)
     try:
