@@ -58,10 +58,17 @@ def runs_machine(results: list[dict]) -> str:
         for name in ("torch", "stable_baselines3", "mujoco", "sb3-d4td3")
     )
     dates = sorted(m.get("date", "?") for m in machines)
-    return (
+    text = (
         f"\nRuns made on: {values(lambda m: m.get('cpu'))}, {values(lambda m: m.get('cores'))} cores; {versions}; "
         f"{dates[0]} to {dates[-1]}.\n"
     )
+    by_cpu: dict[str, list[str]] = {}
+    for r in results:
+        if r.get("machine"):
+            by_cpu.setdefault(str(r["machine"].get("cpu")), []).append(f"{r.get('algo')} seed {r.get('seed')}")
+    if len(by_cpu) > 1:  # a table's wall-clock then averages machines of different speeds: say which run ran where
+        text += "Per machine: " + "; ".join(f"{cpu}: {', '.join(runs)}" for cpu, runs in sorted(by_cpu.items())) + ".\n"
+    return text
 
 
 def eval_curves(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from benchmarks import common, learning_config, learning_parity, learning_report
+from benchmarks import common, learning_config, learning_parity, learning_report, learning_tables
 from sb3_d4td3.experiments import plot
 
 
@@ -98,6 +98,11 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     # the runs' own machine and versions, not the writer's (a report regenerated later must not restate them)
     runs_line = "Runs made on: x, 2 cores; torch 1.0; stable_baselines3 ?; mujoco 0.9; sb3-d4td3 ?; 2026-01-02 03:04:05 UTC"
     assert runs_line in table and "\nReport written on: " in table and "\nMachine: " not in table
+    assert "Per machine" not in table  # one machine: nothing to tell apart
+    # runs redone on another machine (l2m2d's): which run ran where, as the wall-clock averages both
+    redone = [{"algo": "td3", "seed": 1, "machine": {**machine, "cpu": "y"}}, {"algo": "d4td3", "seed": 0, "machine": machine}]
+    text = learning_tables.runs_machine(redone)
+    assert "Runs made on: x / y, 2 cores" in text and "\nPer machine: x: d4td3 seed 0; y: td3 seed 1.\n" in text
     data = json.loads((folders[1] / f"learning_{suite}.json").read_text())
     assert set(data) == {"machine", "experiment2", "pending", "runs"}  # learning_l2m.json's keys
     assert set(data["experiment2"]["d4td3"]) == {"runs", "rewards", "steps", "wall_min_per_run"}
