@@ -117,9 +117,10 @@ SUITES = {
         env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
         precision="fp32",  # made before the L2M ymls moved to bf16
     ),
-    # issue 15: D4TD3 on the 3D walker in bf16 (the yml's precision then; now "auto"), 300k updates; the checkpoint
-    # stays, so raising n_timesteps (2_211_000: 1M updates, less the 10 its resume lost before checkpoints moved after
-    # their rollout's updates) goes on from it in a later session
+    # issue 15: D4TD3 on the 3D walker, 300k updates; the checkpoint stays, so raising n_timesteps (2_211_000: 1M
+    # updates) goes on from it in a later session. Its first run (bf16 on AMX, 299,990 updates: its resume lost a
+    # training call) lost its checkpoint with its machine; it is made again in "auto", bf16 only where native (emulated
+    # bf16 is ~20x slower than fp32), and the result records the precision it ran in
     "l2m_long": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3",),
@@ -130,7 +131,8 @@ SUITES = {
         env_kwargs={"model": "3D", "dynamics": L2M_DYNAMICS},
         seeds=(0,),
         keep_checkpoint=True,
-        precision="bf16",
+        min_updates=300_000,
+        precision="auto",
     ),
     # issue 15: which of D4TD3's parts hold it near 300 on Hopper (the mujoco suite's d4td3 and d4pg: references)
     "ablation": Suite(

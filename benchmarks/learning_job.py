@@ -220,7 +220,9 @@ def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoi
     result = {"suite": name, "algo": algo, "env_id": env_id, "seed": seed, "n_timesteps": suite.n_timesteps}
     if base != algo or suite.env_kwargs or suite.model_kwargs(algo):
         result.update(base_algo=base, env_kwargs=kwargs, model_overrides=suite.model_kwargs(algo))
-    result.update({"n_updates": int(model._n_updates), **state, "machine": machine_info()})
+    # the precision the updates ran in ("auto" resolved on this machine; SB3's TD3 and TQC: fp32)
+    result.update(n_updates=int(model._n_updates), precision=getattr(model.policy, "precision", "fp32"))
+    result.update({**state, "machine": machine_info()})
     if suite.final_episodes:
         from sb3_d4td3.experiments.evaluate import evaluate_run
 

@@ -120,12 +120,18 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
     short_note = (
         f" Fewer updates: {', '.join(short)} (each resume past learning starts lost one training call of 10 updates, "
         "before checkpoints were moved after their rollout's updates)."
+        + (
+            " `learning_runs` makes them again (the suite's `min_updates`), each replacing its run when done."
+            if spec.min_updates
+            else ""
+        )
         if short
         else ""
     )
     table = NOTES.get(suite, "") + (
         f"# Learning comparison: {env_id}{env_note}, the paper's configuration cut to {updates} updates\n\n"
-        f"{first['n_timesteps']} environment steps (22 envs, 10 updates per 22 steps, nets [512, 512, 256]); the paper "
+        f"{first['n_timesteps']} environment steps (22 envs, 10 updates per 22 steps, nets [512, 512, 256], "
+        f"{precisions(results)}); the paper "
         f"trained for about 1e6 updates.{short_note} Experiment 1's curves (a test episode every 500 updates; each run "
         f"drawn as the trailing mean of {CURVE_SMOOTHING} tests): `learning_{suite}.png`.\n\n## Experiment 2\n\n"
         + format_table(per_algo, env_id, len(first["final_episodes"]["rewards"]), first["final_episodes"]["max_steps"], 0)
@@ -161,6 +167,21 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         f"learning_{suite}", {"experiment2": summary, "pending": pending, "runs": results}, table, label=REPORT_LABEL
     )
     return summary
+
+
+def run_precision(result: dict) -> str:
+    """The precision a run's updates ran in: recorded since ``"auto"``, else its ``precision`` keyword (fp32 without)."""
+    return result.get("precision") or result.get("hyperparams", {}).get("precision", "'fp32'").strip("'\"")
+
+
+def precisions(results: list[dict]) -> str:
+    """``"fp32"``, or each precision with its runs where they differ."""
+    by_precision: dict[str, list[str]] = {}
+    for r in results:
+        by_precision.setdefault(run_precision(r), []).append(f"{r['algo']} seed {r['seed']}")
+    if len(by_precision) == 1:
+        return next(iter(by_precision))
+    return "; ".join(f"{p}: {', '.join(runs)}" for p, runs in sorted(by_precision.items()))
 
 
 #: a Hopper evaluation at or above this return is a hopping gait, past the ~300 plateau of standing and lunging

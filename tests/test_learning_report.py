@@ -35,7 +35,8 @@ def test_l2m_table_per_seed_and_across_seeds(folders, monkeypatch):
         episodes = {"rewards": rewards, "steps": [80, 90, 100], "max_steps": 2500}
         _finish("l2m", "td3", env, seed, final_episodes=episodes, **common_fields)
     episodes = {"rewards": [10.0, 10.0, 10.0], "steps": [200, 200, 200], "max_steps": 2500}
-    _finish("l2m", "d4td3", env, 0, final_episodes=episodes, **{**common_fields, "n_updates": 19_990})  # a resume's loss
+    recorded = {**common_fields, "n_updates": 19_990, "precision": "bf16"}  # a resume's loss; "auto" resolved
+    _finish("l2m", "d4td3", env, 0, final_episodes=episodes, **recorded)
     in_progress = learning_config.run_dir("l2m", "d4td3", env, 1)
     in_progress.mkdir(parents=True)
     (in_progress / "test_episodes.csv").write_text("updates,reward,steps,timesteps\n0,1.0,80,22\n")
@@ -55,6 +56,8 @@ def test_l2m_table_per_seed_and_across_seeds(folders, monkeypatch):
     assert "Ordering by mean reward here: d4td3 > td3." in table
     # the title's count is the suite's, (55000 - 11000 learning starts) / 22 x 10; runs short of it are named
     assert "cut to 20000 updates" in table and "Fewer updates: d4td3 seed 0 19990 (each" in table
+    # each run's precision: recorded, else its keyword (SB3's TD3 has none: fp32)
+    assert "nets [512, 512, 256], bf16: d4td3 seed 0; fp32: td3 seed 0, td3 seed 1);" in table
     assert table.startswith("> **STALE: made on the pre-closed-loop dynamics.**")  # kept when regenerated
     assert "d4pg L2MWalkAround-v0 seed 0 (not finished)" in table and (folders[1] / "learning_l2m.png").is_file()
 
@@ -91,6 +94,7 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     table = (folders[1] / f"learning_{suite}.md").read_text()
     assert "| d4td3 | seed 0: 5.00 | 5.00 ± 0.00 | 5.00 | 4.00 | 10 | 5 |" in table
     assert "| d4td3 | 1 | 2 | 5.00 | 1.00 | 600.0 | 100.0 |" in table  # Experiment 2: steps mean 600
+    assert "nets [512, 512, 256], fp32);" in table
     assert (suite == "l2m2d") == ("model='2D'" in table) and f"`learning_{suite}.png`" in table
     # 600 mean steps: over l2m2d's 500 and l2m_long's 259
     verdict = {"l2m2d": "at least 500 steps", "l2m_long": "beat the paper's TD3, 259 steps"}[suite]

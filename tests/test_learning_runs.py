@@ -67,6 +67,7 @@ def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy):
     resumed = learning_job.run_job("tiny", "td3", "Pendulum-v1", 0, cut)
     assert resumed["resumes"] == 1 and resumed["timesteps"] == whole["timesteps"] == 1500
     assert resumed["n_updates"] == whole["n_updates"] == 500  # Pendulum's yml: learning_starts 1000
+    assert resumed["precision"] == whole["precision"] == "fp32"  # SB3's TD3: no precision argument, fp32
     assert resumed["evals"]["timesteps"] == whole["evals"]["timesteps"] == list(range(250, 1501, 250))
     # before the cut the runs are the same run; the resumed part restarts its env
     assert resumed["evals"]["results"][:5] == whole["evals"]["results"][:5]
@@ -154,12 +155,13 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
         assert entry["precision"] == "auto" and model.precision == "fp32"
         td3, td3_kwargs = build_model("td3", load_hyperparams("td3", "L2MWalkAround-v0"), suite, 0, env)
         assert "precision" not in td3_kwargs and type(td3).__name__ == "TD3"
-        model, _ = build_model("d4td3", entry, SUITES["l2m_long"], 0, env)
-        assert model.precision == "bf16"
+        model, _ = build_model("d4td3", entry, SUITES["l2m_long"], 0, env)  # "auto": bf16 only where native
+        assert model.precision == "auto" and model.policy.precision in ("fp32", "bf16")
     finally:
         env.close()
     long = SUITES["l2m_long"]
     assert long.n_timesteps == 11_000 + 300_000 * 22 // 10 and long.seeds == (0,) and long.keep_checkpoint
+    assert long.min_updates == 300_000
     assert long.algos == ("d4td3",) and long.env_kwargs["model"] == "3D"
     assert learning_runs.jobs(["l2m_long"], [0, 1, 2]) == [("l2m_long", "d4td3", "L2MWalkAround-v0", 0)]
 
