@@ -39,8 +39,9 @@ class Suite:
     :param min_updates: a finished run with fewer gradient updates counts as unfinished and is made again from the
         start (in a folder beside its checkpoints, swapped in when done: until then the old run stays)
     :param precision: D4TD3's and D4PG's ``precision`` for every run of the suite (None: the yml's); a variant's
-        own ``precision`` wins. Each L2M suite pins the precision its runs were made in (the ymls' ``"auto"`` depends
-        on the machine), so that a rerun reproduces them
+        own ``precision`` wins. The L2M suites pin it (the ymls' ``"auto"`` depends on the machine): ``l2m`` and
+        ``l2m2d`` the fp32 their runs were made in, ``l2m_long`` ``"auto"`` since its redo (each result records the
+        precision it ran in)
     """
 
     envs: tuple[str, ...]
