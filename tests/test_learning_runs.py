@@ -13,6 +13,7 @@ import pytest
 
 from benchmarks import learning_config, learning_job, learning_runs
 from benchmarks.learning_config import ROOT, SUITES, Suite, build_model, checkpoint_dir, load_hyperparams, make_env
+from sb3_d4td3.common.precision import native_bf16
 
 SUITE = Suite(
     envs=("Pendulum-v1",),
@@ -156,7 +157,8 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
         td3, td3_kwargs = build_model("td3", load_hyperparams("td3", "L2MWalkAround-v0"), suite, 0, env)
         assert "precision" not in td3_kwargs and type(td3).__name__ == "TD3"
         model, _ = build_model("d4td3", entry, SUITES["l2m_long"], 0, env)  # "auto": bf16 only where native
-        assert model.precision == "auto" and model.policy.precision in ("fp32", "bf16")
+        native = "bf16" if native_bf16("cpu") else "fp32"
+        assert model.precision == "auto" and model.policy.precision == native
     finally:
         env.close()
     long = SUITES["l2m_long"]
