@@ -20,11 +20,13 @@ from benchmarks.learning_tables import (
     CURVE_SMOOTHING,
     REPORT_LABEL,
     cpu_minutes,
+    describe_groups,
     eval_curves,
     eval_row,
     footer,
     load,
     plot_evals,
+    runs_by,
     write_report,
 )
 
@@ -176,12 +178,8 @@ def run_precision(result: dict) -> str:
 
 def precisions(results: list[dict]) -> str:
     """``"fp32"``, or each precision with its runs where they differ."""
-    by_precision: dict[str, list[str]] = {}
-    for r in results:
-        by_precision.setdefault(run_precision(r), []).append(f"{r['algo']} seed {r['seed']}")
-    if len(by_precision) == 1:
-        return next(iter(by_precision))
-    return "; ".join(f"{p}: {', '.join(runs)}" for p, runs in sorted(by_precision.items()))
+    by_precision = runs_by(results, run_precision)
+    return next(iter(by_precision)) if len(by_precision) == 1 else describe_groups(by_precision)
 
 
 #: a Hopper evaluation at or above this return is a hopping gait, past the ~300 plateau of standing and lunging

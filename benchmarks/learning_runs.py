@@ -71,10 +71,11 @@ def finished(name: str, folder: Path) -> bool:
 def redo_folder(name: str, algo: str, env_id: str, seed: int, folder: Path) -> Path | None:
     """Where a run is made again while its old result stays in ``folder`` (``redo/`` beside its checkpoints), or
     None to run in ``folder`` itself: a run never finished, or one that goes on from its kept checkpoint."""
-    redo = checkpoint_dir(name, algo, env_id, seed) / "redo"
+    checkpoints = checkpoint_dir(name, algo, env_id, seed)
+    redo = checkpoints / "redo"
     if redo.is_dir():  # a redo under way: resume it there
         return redo
-    if (folder / "result.json").is_file() and latest_checkpoint(checkpoint_dir(name, algo, env_id, seed)) is None:
+    if (folder / "result.json").is_file() and latest_checkpoint(checkpoints) is None:
         return redo
     return None
 

@@ -8,6 +8,7 @@ The reports themselves: :mod:`benchmarks.learning_report` (the comparisons) and 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 
 import numpy as np
 
@@ -62,13 +63,23 @@ def runs_machine(results: list[dict]) -> str:
         f"\nRuns made on: {values(lambda m: m.get('cpu'))}, {values(lambda m: m.get('cores'))} cores; {versions}; "
         f"{dates[0]} to {dates[-1]}.\n"
     )
-    by_cpu: dict[str, list[str]] = {}
-    for r in results:
-        if r.get("machine"):
-            by_cpu.setdefault(str(r["machine"].get("cpu")), []).append(f"{r.get('algo')} seed {r.get('seed')}")
+    by_cpu = runs_by([r for r in results if r.get("machine")], lambda r: str(r["machine"].get("cpu")))
     if len(by_cpu) > 1:  # a table's wall-clock then averages machines of different speeds: say which run ran where
-        text += "Per machine: " + "; ".join(f"{cpu}: {', '.join(runs)}" for cpu, runs in sorted(by_cpu.items())) + ".\n"
+        text += f"Per machine: {describe_groups(by_cpu)}.\n"
     return text
+
+
+def runs_by(results: list[dict], key: Callable[[dict], str]) -> dict[str, list[str]]:
+    """Each value of ``key`` among the runs, with the runs that have it (``"<algo> seed <seed>"``, in order)."""
+    groups: dict[str, list[str]] = {}
+    for r in results:
+        groups.setdefault(key(r), []).append(f"{r['algo']} seed {r['seed']}")
+    return groups
+
+
+def describe_groups(groups: dict[str, list[str]]) -> str:
+    """``"a: td3 seed 0, td3 seed 1; b: d4td3 seed 0"`` for :func:`runs_by`'s groups, sorted by value."""
+    return "; ".join(f"{value}: {', '.join(runs)}" for value, runs in sorted(groups.items()))
 
 
 def eval_curves(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
