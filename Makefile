@@ -7,6 +7,9 @@ TORCH := torch==2.13.0
 LOCK := requirements/lock.txt
 LINTED := sb3_d4td3 tests benchmarks sb3_d4td3_hook.py setup.py
 PYTEST := OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest
+# the suite on every core, one torch thread each; a file's tests stay together in one worker (their module fixtures
+# are made once)
+PARALLEL := -n auto --dist loadfile
 # the oldest MuJoCo that setup.cfg allows, installed beside the locked one for `test-mujoco-oldest`
 MUJOCO_OLDEST := $(shell sed -n 's/^ *mujoco>=\([0-9.]*\),.*/\1/p' setup.cfg)
 LATEST_VENV := .venv-latest
@@ -42,7 +45,7 @@ lint: install
 	$(VENV)/bin/mypy sb3_d4td3
 
 test: install lint test-mujoco-oldest test-sb3 docs
-	SB3_D4TD3_LOCK=$(LOCK) $(PYTEST) --durations=20 tests  # the slowest tests named: where CI time goes
+	SB3_D4TD3_LOCK=$(LOCK) $(PYTEST) $(PARALLEL) --durations=20 tests  # the slowest tests named: where CI time goes
 
 # The Sphinx site, warnings as errors (-E: every page re-read, so no warning hides behind an incremental build).
 docs: install
@@ -50,7 +53,7 @@ docs: install
 
 # While working: everything but the tests marked slow, no lint.
 test-fast: install
-	$(PYTEST) -m "not slow" tests
+	$(PYTEST) $(PARALLEL) -m "not slow" tests
 
 # SB3's own TD3 tests, from the installed SB3 version's sdist, with TD3 replaced by D4TD3.
 test-sb3: install
