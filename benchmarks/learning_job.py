@@ -161,13 +161,17 @@ def _write_env_args(folder: Path, env_id: str, kwargs: dict) -> None:
     (folder / env_folder_name(env_id) / "args.yml").write_text(yaml.safe_dump({"env_kwargs": kwargs}))
 
 
-def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoints: Path | None = None) -> dict:
+def run_job(
+    name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoints: Path | None = None, threads: int = 1
+) -> dict:
     """Train one (algo, env, seed) of suite ``name`` to its budget, resuming from its checkpoint.
 
     :param algo: a label of the suite's ``algos`` (a zoo algorithm or a variant)
     :param folder: the run's results folder
     :param checkpoints: the run's checkpoint folder (default: :func:`~benchmarks.learning_config.checkpoint_dir`);
         a checkpoint in ``folder`` (an earlier runner's) is resumed from when this one has none
+    :param threads: torch threads (1: one run per core; a run alone on the machine may take every core); the result's
+        ``threads`` lists each count the run was made with, over its resumes
     :return: the result written to ``folder / "result.json"``
     """
     import torch as th
@@ -176,7 +180,7 @@ def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoi
     from sb3_d4td3.experiments import TestEpisodeCallback
     from sb3_d4td3.zoo import register_all
 
-    th.set_num_threads(1)
+    th.set_num_threads(threads)
     register_all()
     from rl_zoo3.utils import ALGOS
 
@@ -193,12 +197,13 @@ def run_job(name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoi
     if checkpoint is None:
         for stale in ("test_episodes.csv", "evaluations.npz"):
             (folder / stale).unlink(missing_ok=True)
-        state = {"timesteps": 0, "wall_s": 0.0, "cpu_s": 0.0, "resumes": 0}
+        state = {"timesteps": 0, "wall_s": 0.0, "cpu_s": 0.0, "resumes": 0, "threads": [threads]}
         state["evals"] = {"timesteps": [], "results": [], "ep_lengths": []}
         model, state["hyperparams"] = build_model(algo, entry, suite, seed, env)
     else:
         state = json.loads((checkpoint / "state.json").read_text())
         state["resumes"] += 1
+        state["threads"] = sorted({*state.get("threads", [1]), threads})  # checkpoints from before the count: 1
         model = ALGOS[base].load(checkpoint / "model.zip", env=env, device="cpu")
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         model.set_random_seed(seed + state["timesteps"])  # the lost episode's env state cannot be restored

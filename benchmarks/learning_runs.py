@@ -1,6 +1,7 @@
 """The learning comparison's runs: same seeds and budget for every algorithm, resumable from checkpoints.
 
-Run from the repository root (2 workers: one run per core, torch 1 thread each; safe to kill and restart)::
+Run from the repository root (2 workers: one run per core, torch 1 thread each; safe to kill and restart; a run
+alone on the machine may take every core with ``--threads``)::
 
     python -m benchmarks.learning_runs --workers 2          # every suite, seed-major order
     python -m benchmarks.learning_runs --suites mujoco --seeds 0
@@ -89,8 +90,9 @@ def _swap_in(redo: Path, folder: Path) -> None:
     shutil.rmtree(old)
 
 
-def worker(suites: list[str], seeds: list[int]) -> None:
-    """Run every unfinished, unclaimed job in order; a failed job writes ``error.txt`` and is not retried."""
+def worker(suites: list[str], seeds: list[int], threads: int = 1) -> None:
+    """Run every unfinished, unclaimed job in order, with ``threads`` torch threads; a failed job writes
+    ``error.txt`` and is not retried."""
     for name, algo, env_id, seed in jobs(suites, seeds):
         folder = run_dir(name, algo, env_id, seed)
         if finished(name, folder) or (folder / "error.txt").is_file() or not _claim(folder):
@@ -99,7 +101,7 @@ def worker(suites: list[str], seeds: list[int]) -> None:
             redo = redo_folder(name, algo, env_id, seed, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: {'redo' if redo else 'start'}", flush=True)
             if redo is None or not finished(name, redo):  # a redo done but not swapped in: only the swap is left
-                run_job(name, algo, env_id, seed, folder if redo is None else redo)
+                run_job(name, algo, env_id, seed, folder if redo is None else redo, threads=threads)
             if redo is not None:
                 _swap_in(redo, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: done", flush=True)
@@ -126,17 +128,19 @@ def main(argv: list[str] | None = None) -> None:
         "--seeds", nargs="+", type=int, default=list(SEEDS), help="seeds (default: 0 1 2; each suite runs its own among them)"
     )
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1: run here)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1: one run per core)")
     args = parser.parse_args(argv)
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1, got {args.workers}")
-    os.environ["OMP_NUM_THREADS"] = "1"
+    for option in ("workers", "threads"):
+        if getattr(args, option) < 1:
+            parser.error(f"--{option} must be >= 1, got {getattr(args, option)}")
+    os.environ["OMP_NUM_THREADS"] = str(args.threads)
     if args.workers == 1:
-        worker(args.suite, args.seeds)
+        worker(args.suite, args.seeds, args.threads)
         return
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "machine.json").write_text(json.dumps(machine_info(), indent=1) + "\n")
     command = [sys.executable, "-m", "benchmarks.learning_runs", "--suites", *args.suite, "--seeds"]
-    command += [str(seed) for seed in args.seeds]
+    command += [str(seed) for seed in args.seeds] + ["--threads", str(args.threads)]
     procs = []
     for i in range(args.workers):
         log = open(OUT / f"worker{i}.log", "a")  # noqa: SIM115  (open while the worker runs)

@@ -40,7 +40,13 @@ def load(suite: str) -> tuple[list[dict], list[str]]:
 def footer(pending: list[str], results: list[dict]) -> str:
     """The runs not finished yet, how the runs shared the machine, and the machine and versions they ran on."""
     text = "\nNot finished yet: " + "; ".join(pending) + ".\n" if pending else ""
-    text += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    # runs from before the count ran in one thread
+    threads = runs_by(results, lambda r: " and ".join(map(str, r.get("threads", [1]))) + " thread(s)")
+    if set(threads) <= {"1 thread(s)"}:
+        text += "\nTwo runs at a time, one per core, torch 1 thread each; wall-clock includes evaluations.\n"
+    else:  # a run alone on the machine took every core: its wall-clock is not comparable with one core's
+        text += f"\nAt most two runs at a time; torch threads per run: {describe_groups(threads)}; wall-clock "
+        text += "includes evaluations.\n"
     return text + runs_machine(results)
 
 

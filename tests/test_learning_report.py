@@ -107,6 +107,11 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     redone = [{"algo": "td3", "seed": 1, "machine": {**machine, "cpu": "y"}}, {"algo": "d4td3", "seed": 0, "machine": machine}]
     text = learning_tables.runs_machine(redone)
     assert "Runs made on: x / y, 2 cores" in text and "\nPer machine: x: d4td3 seed 0; y: td3 seed 1.\n" in text
+    assert "Two runs at a time, one per core, torch 1 thread each;" in table  # no count recorded: one thread
+    # a run resumed alone on the machine with every core: its wall-clock is not one core's
+    text = learning_tables.footer([], [*redone, {"algo": "d4td3", "seed": 2, "threads": [1, 2]}])
+    assert "Two runs at a time" not in text
+    assert "torch threads per run: 1 and 2 thread(s): d4td3 seed 2; 1 thread(s): td3 seed 1, d4td3 seed 0;" in text
     data = json.loads((folders[1] / f"learning_{suite}.json").read_text())
     assert set(data) == {"machine", "experiment2", "pending", "runs"}  # learning_l2m.json's keys
     assert set(data["experiment2"]["d4td3"]) == {"runs", "rewards", "steps", "wall_min_per_run"}

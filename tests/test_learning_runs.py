@@ -48,8 +48,18 @@ def test_checkpoints_live_outside_the_work_tree(tmp_path, monkeypatch):
     assert checkpoint_dir("ablation", "d4td3-no_delay", "Hopper-v5", 2) == tmp_path / "ablation/d4td3-no_delay/Hopper-v5_3"
 
 
+@pytest.fixture
+def torch_threads():
+    """Restores torch's thread count after a test that runs a job with more threads."""
+    import torch as th
+
+    before = th.get_num_threads()
+    yield
+    th.set_num_threads(before)
+
+
 @pytest.mark.parametrize("legacy", [False, True], ids=["checkpoint_outside", "legacy_in_tree_checkpoint"])
-def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy):
+def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy, torch_threads):
     monkeypatch.setitem(learning_job.SUITES, "tiny", SUITE)
     monkeypatch.setenv(learning_config.CHECKPOINTS_VAR, str(tmp_path / "cache"))
     whole = learning_job.run_job("tiny", "td3", "Pendulum-v1", 0, tmp_path / "whole", tmp_path / "cache" / "whole")
@@ -65,7 +75,19 @@ def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy):
     if legacy:  # a run cut by the earlier runner: its checkpoint in the run's folder
         (cache / "checkpoint").rename(cut / "checkpoint")
         shutil.rmtree(tmp_path / "cache" / "tiny")
-    resumed = learning_job.run_job("tiny", "td3", "Pendulum-v1", 0, cut)
+    import torch as th
+    from stable_baselines3 import TD3
+
+    seen, train = set(), TD3.train
+
+    def counted_train(self, *args, **kwargs):
+        seen.add(th.get_num_threads())
+        return train(self, *args, **kwargs)
+
+    with monkeypatch.context() as patch:  # resumed alone on the machine: every core (--threads 2)
+        patch.setattr(TD3, "train", counted_train)
+        resumed = learning_job.run_job("tiny", "td3", "Pendulum-v1", 0, cut, threads=2)
+    assert seen == {2} and resumed["threads"] == [1, 2] and whole["threads"] == [1]
     assert resumed["resumes"] == 1 and resumed["timesteps"] == whole["timesteps"] == 1500
     assert resumed["n_updates"] == whole["n_updates"] == 500  # Pendulum's yml: learning_starts 1000
     assert resumed["precision"] == whole["precision"] == "fp32"  # SB3's TD3: no precision argument, fp32
@@ -117,6 +139,13 @@ def test_a_run_short_of_min_updates_is_made_again_beside_the_old_one(tmp_path, m
     assert not (cache / "redo").exists() and not (cache / "checkpoint").exists()
     assert sorted(p.name for p in folder.parent.iterdir()) == [folder.name]  # no old folder left
     assert (folder / "Pendulum-v1.zip").is_file() and not (folder / "lock").exists()
+
+
+@pytest.mark.parametrize("option", ["--workers", "--threads"])
+def test_worker_and_thread_counts_below_one_are_refused(option, capsys):
+    with pytest.raises(SystemExit):
+        learning_runs.main(["--suites", "l2m2d", option, "0"])
+    assert f"{option} must be >= 1, got 0" in capsys.readouterr().err
 
 
 def test_a_stale_lock_is_taken_over_and_a_live_one_is_not(tmp_path):
