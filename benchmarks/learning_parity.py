@@ -13,7 +13,15 @@ import numpy as np
 
 from benchmarks import common
 from benchmarks.learning_config import SUITES, run_dir
-from benchmarks.learning_tables import CURVE_SMOOTHING, eval_curves, eval_row, load, plot_evals, write_table
+from benchmarks.learning_tables import (
+    CURVE_SMOOTHING,
+    eval_curves,
+    eval_row,
+    load,
+    per_machine,
+    plot_evals,
+    write_table,
+)
 
 
 def chance_inside(n_fp32: int) -> str:
@@ -24,6 +32,11 @@ def chance_inside(n_fp32: int) -> str:
         f"For scale: a run from the same distribution as the {n_fp32} fp32 seeds would fall inside their min-max with "
         f"probability (n - 1) / (n + 1) = {(n_fp32 - 1) / (n_fp32 + 1):.0%}.\n"
     )
+
+
+def cpu_per_1k_updates(run: dict) -> float | None:
+    """A run's CPU seconds per 1000 updates, over the whole run (env steps, tests, Experiment 2); None before the count."""
+    return 1000 * run["cpu_s"] / run["n_updates"] if "cpu_s" in run else None
 
 
 def experiment1_curves(suite: str, runs: list[dict], y: str, last_update: float) -> tuple[np.ndarray, np.ndarray]:
@@ -63,12 +76,15 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
         common = [i for i, t in enumerate(fp_steps) if t in set(steps.tolist())]
         index = [steps.tolist().index(fp_steps[i]) for i in common]
         inside = (bf16[:, index] >= low[common]) & (bf16[:, index] <= high[common])  # (bf16 seeds, evals)
+        above, below = float((bf16[:, index] > high[common]).mean()), float((bf16[:, index] < low[common]).mean())
         summary["band"] = {"timesteps": fp_steps.tolist(), "fp32_min": low.tolist(), "fp32_max": high.tolist()}
         summary["inside"] = {"per_seed": inside.mean(axis=1).tolist(), "all": float(inside.mean())}
+        summary["inside"].update(above=above, below=below)
         summary["final_inside"] = bool(np.all(inside[:, -1])) if inside.size else False
         per_seed = ", ".join(f"seed {r['seed']}: {f:.0%}" for r, f in zip(runs, inside.mean(axis=1), strict=True))
         parity = (
-            f"bf16 evaluations inside the fp32 seeds' min-max band: {inside.mean():.0%} ({per_seed}); final "
+            f"bf16 evaluations inside the fp32 seeds' min-max band: {inside.mean():.0%} ({per_seed}), {above:.0%} "
+            f"above it, {below:.0%} below; final "
             f"evaluations all inside: {'yes' if summary['final_inside'] else 'no'}. fp32 band at the end: "
             f"{low[-1]:.0f} to {high[-1]:.0f}; bf16 finals: {', '.join(f'{v:.0f}' for v in bf16[:, -1])}.\n\n"
         ) + chance_inside(len(fp32))
@@ -80,7 +96,7 @@ def bf16_report(results: list[dict], pending: list[str]) -> dict:
         "its seeds; bf16: one line per seed).\n\n"
     )
     columns = ("run", "seeds", "final return", "mean over evaluations", "wall-clock min/run", "CPU min/run")
-    write_table("learning_bf16", table, columns, rows, parity, summary, results, pending)
+    write_table("learning_bf16", table, columns, rows, parity, summary, results, pending, fp32)
     return summary
 
 
@@ -118,12 +134,16 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
             fp = np.stack([np.interp(grid, fp_grid, curve) for curve in fp])  # on bf16's tests
             low, high = fp.min(axis=0), fp.max(axis=0)
             inside = (bf16 >= low) & (bf16 <= high)  # (bf16 seeds, tests)
+            # outside the band: better than every fp32 seed, or worse
+            above, below = float((bf16 > high).mean()), float((bf16 < low).mean())
             summary[y].update(fp32=fp.tolist(), inside_per_seed=inside.mean(axis=1).tolist())
             summary[y].update(inside_all=float(inside.mean()), final_inside=inside[:, -1].tolist())
+            summary[y].update(above=above, below=below)
             ax.fill_between(grid, low, high, alpha=0.25, label=f"d4td3 fp32 min-max ({len(fp32)} seeds)")
             per_seed = ", ".join(f"seed {r['seed']}: {f:.0%}" for r, f in zip(results, inside.mean(axis=1), strict=True))
             lines.append(
-                f"- {y}: {inside.mean():.0%} of bf16's smoothed tests inside the fp32 band ({per_seed}); at "
+                f"- {y}: {inside.mean():.0%} of bf16's smoothed tests inside the fp32 band ({per_seed}), "
+                f"{above:.0%} above it, {below:.0%} below; at "
                 f"{grid[-1]:.0f} updates bf16 {', '.join(f'{v:.1f}' for v in bf16[:, -1])} against fp32 "
                 f"{low[-1]:.1f} to {high[-1]:.1f} ({int(inside[:, -1].sum())} of {len(results)} inside).\n"
             )
@@ -139,7 +159,8 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
         if not runs:
             continue
         final = {y: curves[(name, y)][1][:, -1] for y in ("steps", "reward")}
-        cpu = [1000 * r["cpu_s"] / r["n_updates"] for r in runs if "cpu_s" in r]  # whole runs: tests, Experiment 2
+
+        cpu = [c for c in map(cpu_per_1k_updates, runs) if c is not None]
         summary[name] = {"seeds": [r["seed"] for r in runs], "cpu_s_per_1k_updates": cpu}
         per_seed = ", ".join(
             f"{r['seed']}: {s:.0f} / {w:.1f}" for r, s, w in zip(runs, final["steps"], final["reward"], strict=True)
@@ -147,7 +168,7 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
         rows.append(
             f"| {name} | {len(runs)} | {final['steps'].mean():.0f} ± {final['steps'].std():.0f} | "
             f"{final['reward'].mean():.1f} ± {final['reward'].std():.1f} | {per_seed} | "
-            f"{np.mean(cpu) if cpu else float('nan'):.1f} |"
+            f"{per_machine(runs, cpu_per_1k_updates, 1)} |"
         )
     bf16_steps = np.array([np.mean(r["final_episodes"]["steps"]) for r in results])
     bf16_rewards = np.array([np.mean(r["final_episodes"]["rewards"]) for r in results])
@@ -172,5 +193,5 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
         "is each whole run's (its env steps, tests and Experiment 2 included).\n\n"
     )
     columns = ("run", "seeds", "steps, last tests", "reward, last tests", "per seed: steps / reward", "CPU s per 1k updates")
-    write_table("learning_l2m2d_bf16", table, columns, rows, tail, summary, results, pending)
+    write_table("learning_l2m2d_bf16", table, columns, rows, tail, summary, results, pending, fp32)
     return summary

@@ -25,8 +25,10 @@ from benchmarks.learning_tables import (
     eval_row,
     footer,
     load,
+    per_machine,
     plot_evals,
     runs_by,
+    wall_minutes,
     write_report,
 )
 
@@ -147,7 +149,8 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         per_seed = ", ".join(f"{seed}: {m:.2f}" for seed, m in zip(r["runs"], means, strict=True))
         table += f"| {algo} | {per_seed} | {means.mean():.2f} ± {means.std():.2f} | {np.median(r['rewards']):.2f} "
         _, cpu_cell = cpu_minutes([run for run in results if run["algo"] == algo])
-        table += f"| {r['rewards'].min():.2f} | {r['wall_min_per_run']:.0f} | {cpu_cell} |\n"
+        wall_cell = per_machine([run for run in results if run["algo"] == algo], wall_minutes)
+        table += f"| {r['rewards'].min():.2f} | {wall_cell} | {cpu_cell} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
     if suite in TARGETS and "d4td3" in per_algo:
@@ -219,7 +222,7 @@ def ablation_report(results: list[dict], pending: list[str]) -> dict:
         "| variant | change | seeds | final return | mean over evaluations | wall-clock min/run | CPU min/run | escaped |\n"
         "|---|---|---:|---:|---:|---:|---:|---:|\n" + "\n".join(rows) + "\n"
     )
-    write_report("learning_ablation", table, summary, results, pending)
+    write_report("learning_ablation", table, summary, results, pending, reference_runs)
     return summary
 
 

@@ -37,9 +37,13 @@ def load(suite: str) -> tuple[list[dict], list[str]]:
     return done, pending
 
 
-def footer(pending: list[str], results: list[dict]) -> str:
-    """The runs not finished yet, how the runs shared the machine, and the machine and versions they ran on."""
+def footer(pending: list[str], results: list[dict], references: list[dict] | None = None) -> str:
+    """The runs not finished yet, how the runs shared the machine, and the machine and versions they ran on.
+
+    :param references: another suite's runs that the report compares with: their machines are named too
+    """
     text = "\nNot finished yet: " + "; ".join(pending) + ".\n" if pending else ""
+    results = [*results, *(references or [])]
     # runs from before the count ran in one thread
     threads = runs_by(results, lambda r: " and ".join(map(str, r.get("threads", [1]))) + " thread(s)")
     if set(threads) <= {"1 thread(s)"}:
@@ -139,12 +143,31 @@ def plot_evals(
     plt.close(fig)
 
 
+def per_machine(runs: list[dict], value: Callable[[dict], float | None], digits: int = 0) -> str:
+    """A table cell: the mean of ``value`` over the runs that have one ("-" where none has); where those ran on
+    several CPUs, each CPU's mean ("AMD EPYC: 130; Intel(R) Xeon(R) Processor: 90"): a cost averaged over machines of
+    different speeds describes neither."""
+    by_cpu: dict[str, list[float]] = {}
+    for r in runs:
+        if (v := value(r)) is not None:
+            by_cpu.setdefault(str(r.get("machine", {}).get("cpu", "?")), []).append(v)
+    if len(by_cpu) <= 1:
+        values = next(iter(by_cpu.values()), [])
+        return f"{np.mean(values):.{digits}f}" if values else "-"
+    return "; ".join(f"{cpu}: {np.mean(values):.{digits}f}" for cpu, values in sorted(by_cpu.items()))
+
+
+def wall_minutes(run: dict) -> float:
+    return run["wall_s"] / 60
+
+
 def cpu_minutes(runs: list[dict]) -> tuple[float | None, str]:
     """CPU minutes per run, the mean over the runs that recorded them (None where none did, as runs older than the
-    count), and its table cell ("-" for None): a run paused or sharing its core costs wall-clock time, not CPU."""
+    count), and its table cell (:func:`per_machine`): a run paused or sharing its core costs wall-clock time, not
+    CPU."""
     cpu_s = [r["cpu_s"] for r in runs if "cpu_s" in r]
     cpu = float(np.mean(cpu_s) / 60) if cpu_s else None
-    return cpu, "-" if cpu is None else f"{cpu:.0f}"
+    return cpu, per_machine(runs, lambda r: r["cpu_s"] / 60 if "cpu_s" in r else None)
 
 
 def eval_row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dict]:
@@ -153,7 +176,8 @@ def eval_row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dic
     final, wall = values[:, -1], np.mean([r["wall_s"] for r in runs]) / 60
     cpu, cpu_cell = cpu_minutes(runs)
     spread = f" ± {final.std():.0f}" if len(runs) > 1 else " (1 seed)"
-    row = f"| {label} | {len(runs)} | {final.mean():.0f}{spread} | {values.mean():.0f} | {wall:.0f} | {cpu_cell} |"
+    wall_cell = per_machine(runs, wall_minutes)
+    row = f"| {label} | {len(runs)} | {final.mean():.0f}{spread} | {values.mean():.0f} | {wall_cell} | {cpu_cell} |"
     summary = {"seeds": [r["seed"] for r in runs], "final_mean": float(final.mean()), "final_std": float(final.std())}
     summary.update(final_per_seed=final.tolist(), mean_over_evals=float(values.mean()), wall_min_per_run=float(wall))
     summary.update(cpu_min_per_run=cpu)
@@ -161,17 +185,25 @@ def eval_row(label: str, runs: list[dict], values: np.ndarray) -> tuple[str, dic
 
 
 def write_table(
-    name: str, heading: str, columns: tuple[str, ...], rows: list[str], tail: str, summary: dict, results: list, pending: list
+    name: str,
+    heading: str,
+    columns: tuple[str, ...],
+    rows: list[str],
+    tail: str,
+    summary: dict,
+    results: list,
+    pending: list,
+    references: list | None = None,
 ) -> None:
     """``<name>.{md,json}``: the heading, a table of ``rows`` under ``columns`` (text left, numbers right), ``tail``,
-    the machine and the runs not finished."""
+    the machine and the runs not finished (``references``: as :func:`footer`)."""
     aligns = "|".join("---" if c == "run" or c.startswith("per seed") else "---:" for c in columns)
     table = heading + f"| {' | '.join(columns)} |\n|{aligns}|\n" + "\n".join(rows) + "\n\n" + tail
-    write_report(name, table, summary, results, pending)
+    write_report(name, table, summary, results, pending, references)
 
 
-def write_report(name: str, table: str, summary: dict, results: list, pending: list) -> None:
-    """``<name>.{md,json}``: ``table`` with the :func:`footer`; the JSON holds ``summary``, ``pending`` and the runs."""
-    common.write_results(
-        name, {"summary": summary, "pending": pending, "runs": results}, table + footer(pending, results), label=REPORT_LABEL
-    )
+def write_report(name: str, table: str, summary: dict, results: list, pending: list, references: list | None = None) -> None:
+    """``<name>.{md,json}``: ``table`` with the :func:`footer` (``references``: as there); the JSON holds ``summary``,
+    ``pending`` and the suite's runs."""
+    text = table + footer(pending, results, references)
+    common.write_results(name, {"summary": summary, "pending": pending, "runs": results}, text, label=REPORT_LABEL)

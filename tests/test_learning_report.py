@@ -146,7 +146,8 @@ def test_bf16_curves_against_the_fp32_seeds_band(folders):
     table = (folders[1] / "learning_bf16.md").read_text()
     assert "| d4td3 fp32 (mujoco suite) | 2 | 400 ± 100 | 200 | 10 |" in table
     assert "| d4td3-bf16 | 2 | 500 ± 100 | 250 | 10 |" in table
-    assert "inside the fp32 seeds' min-max band: 75% (seed 0: 100%, seed 1: 50%)" in table
+    # bf16 seed 1 above the band at its final evaluation: 1 of bf16's 4 evaluations above, none below
+    assert "inside the fp32 seeds' min-max band: 75% (seed 0: 100%, seed 1: 50%), 25% above it, 0% below;" in table
     assert "final evaluations all inside: no. fp32 band at the end: 300 to 500; bf16 finals: 400, 600." in table
     assert (
         "same distribution as the 2 fp32 seeds would fall inside their min-max with probability (n - 1) / (n + 1) = 33%"
@@ -174,23 +175,36 @@ def test_l2m2d_bf16_curves_against_the_fp32_seeds_band(folders, monkeypatch):
     monkeypatch.setattr(learning_parity, "CURVE_SMOOTHING", 2)
     env, episodes = "L2MWalkAround-v0", {"rewards": [5.0, 7.0], "steps": [100, 140], "max_steps": 2500}
     fp32 = {0: [100, 100, 100, 100, 900], 1: [100, 300, 300, 300, 900]}  # fp32 runs 100k updates; tests past 1500 cut
+    machine = {"cpu": "a", "cores": 2, "date": "2026-01-02 00:00:00 UTC"}
+    fp32_run = {"n_timesteps": 231_000, "n_updates": 100_000, "final_episodes": episodes}
     for seed, steps in fp32.items():
-        _finish("l2m2d", "d4td3", env, seed, n_timesteps=231_000, n_updates=100_000, cpu_s=2000.0, final_episodes=episodes)
+        _finish("l2m2d", "d4td3", env, seed, cpu_s=2000.0, machine=machine, **fp32_run)
         _tests(learning_config.run_dir("l2m2d", "d4td3", env, seed), steps)
+    # a third fp32 seed, made again on a slower machine: its CPU time per update is not averaged with the others'
+    _finish("l2m2d", "d4td3", env, 2, cpu_s=5000.0, machine={**machine, "cpu": "b"}, **fp32_run)
+    _tests(learning_config.run_dir("l2m2d", "d4td3", env, 2), fp32[1])
     for seed, steps in {0: [100, 200, 200, 200], 1: [100, 300, 500, 500]}.items():
-        _finish("l2m2d_bf16", "d4td3-bf16", env, seed, n_timesteps=3300, n_updates=1500, cpu_s=15.0, final_episodes=episodes)
+        bf16_run = {"n_timesteps": 3300, "n_updates": 1500, "cpu_s": 15.0, "machine": machine}
+        _finish("l2m2d_bf16", "d4td3-bf16", env, seed, final_episodes=episodes, **bf16_run)
         _tests(learning_config.run_dir("l2m2d_bf16", "d4td3-bf16", env, seed), steps)
     learning_report.main()
-    # trailing means of 2 at 0, 500, 1000, 1500 updates: fp32 [100] * 4 and [100, 200, 300, 300] (band: between them);
+    # trailing means of 2 at 0, 500, 1000, 1500 updates: fp32 [100] * 4 and twice [100, 200, 300, 300] (band: between);
     # bf16 [100, 150, 200, 200] (inside 4 of 4) and [100, 200, 400, 500] (inside 2 of 4)
     table = (folders[1] / "learning_l2m2d_bf16.md").read_text()
-    assert "| d4td3 fp32 (l2m2d suite) | 2 | 200 ± 100 | 20.0 ± 10.0 | 0: 100 / 10.0, 1: 300 / 30.0 | 20.0 |" in table
+    fp32_row = "| d4td3 fp32 (l2m2d suite) | 3 | 233 ± 94 | 23.3 ± 9.4 | 0: 100 / 10.0, 1: 300 / 30.0, 2: 300 / 30.0 |"
+    assert f"{fp32_row} a: 20.0; b: 50.0 |" in table  # per 1k updates: 2000 s / 100 on a, 5000 s / 100 on b
+    # the footer names the fp32 references' machines beside the bf16 runs' own
+    assert "\nRuns made on: a / b, 2 cores;" in table
+    assert "\nPer machine: a: d4td3-bf16 seed 0, d4td3-bf16 seed 1, d4td3 seed 0, d4td3 seed 1; b: d4td3 seed 2.\n" in table
     assert "| d4td3-bf16 | 2 | 350 ± 150 | 35.0 ± 15.0 | 0: 200 / 20.0, 1: 500 / 50.0 | 10.0 |" in table
-    assert "- steps: 75% of bf16's smoothed tests inside the fp32 band (seed 0: 100%, seed 1: 50%)" in table
+    # bf16 [100, 200, 400, 500] against the band's top [100, 200, 300, 300]: 2 of 8 smoothed tests above it
+    inside = "- steps: 75% of bf16's smoothed tests inside the fp32 band (seed 0: 100%, seed 1: 50%)"
+    assert f"{inside}, 25% above it, 0% below" in table
     assert "at 1500 updates bf16 200.0, 500.0 against fp32 100.0 to 300.0 (1 of 2 inside)" in table
-    assert "as the 2 fp32 seeds would fall inside their min-max with probability (n - 1) / (n + 1) = 33%" in table
+    assert "as the 3 fp32 seeds would fall inside their min-max with probability (n - 1) / (n + 1) = 50%" in table
     summary = json.loads((folders[1] / "learning_l2m2d_bf16.json").read_text())["summary"]
-    assert summary["steps"]["fp32"] == [[100.0] * 4, [100.0, 200.0, 300.0, 300.0]]
+    assert summary["steps"]["fp32"] == [[100.0] * 4] + [[100.0, 200.0, 300.0, 300.0]] * 2
+    assert summary["steps"]["above"] == 0.25 and summary["steps"]["below"] == 0.0
     assert summary["reward"]["final_inside"] == [True, False]
     assert summary["d4td3-bf16"]["experiment2"]["steps_run_means"] == [120.0, 120.0]
     assert (folders[1] / "learning_l2m2d_bf16.png").is_file() and "seed 2 (not finished)" in table
