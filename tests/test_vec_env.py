@@ -135,17 +135,30 @@ def test_worker_crash_raises_naming_the_worker(mode, start_method, expected):
 
 @pytest.mark.slow
 def test_hung_worker_times_out_naming_it():
-    # the timeout also covers the workers' start-up (a few seconds on a loaded machine), hence not shorter
-    env = SafeSubprocVecEnv(make_fns([None, "hang"]), timeout=8.0)
+    # the start-up has its own timeout (importing torch and building envs can take seconds on a loaded machine)
+    env = SafeSubprocVecEnv(make_fns([None, "hang"]), timeout=4.0)
     env.reset()
     start = time.monotonic()
-    with deadline(60), pytest.raises(WorkerCrashedError, match=r"worker 1 did not answer within 8.0 s") as info:
+    with deadline(60), pytest.raises(WorkerCrashedError, match=r"worker 1 did not answer within 4.0 s") as info:
         for _ in range(3):
             env.step(np.zeros((2, 1), np.float32))
-    assert 8.0 <= time.monotonic() - start < 30 and info.value.worker_index == 1
+    assert 4.0 <= time.monotonic() - start < 30 and info.value.worker_index == 1
     with deadline(30):
         env.close()  # the hung worker is killed, not waited for
     assert not any(process.is_alive() for process in env.processes)
+
+
+class SlowToBuildEnv(FailingEnv):
+    def __init__(self) -> None:
+        time.sleep(3600)
+        super().__init__()
+
+
+def test_a_worker_hung_while_building_its_env_times_out_naming_it():
+    start = time.monotonic()
+    with deadline(60), pytest.raises(WorkerCrashedError, match=r"worker 0 was not ready after 3.0 s") as info:
+        SafeSubprocVecEnv([SlowToBuildEnv, FailingEnv], timeout=1000.0, startup_timeout=3.0)
+    assert 3.0 <= time.monotonic() - start < 30 and info.value.worker_index == 0
 
 
 def test_crash_while_building_the_env():
@@ -160,6 +173,8 @@ def test_bad_arguments():
         SafeSubprocVecEnv(make_fns([None]), poll_interval=0)
     with pytest.raises(ValueError, match="timeout"):
         SafeSubprocVecEnv(make_fns([None]), timeout=-1)
+    with pytest.raises(ValueError, match="startup_timeout must be None or > 0 seconds, got 0"):
+        SafeSubprocVecEnv(make_fns([None]), startup_timeout=0)
 
 
 def test_takes_subproc_vec_env_arguments():

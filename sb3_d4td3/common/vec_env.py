@@ -68,6 +68,7 @@ class _WorkerPipe:
     ) -> None:
         self.conn, self.process, self.index = conn, process, index
         self.poll_interval, self.timeout = poll_interval, timeout
+        self.starting = False  # while True, a timeout means the worker never came up (it is still building its env)
 
     def _dead(self, what: str) -> WorkerCrashedError:
         self.process.join(timeout=1.0)
@@ -88,7 +89,11 @@ class _WorkerPipe:
             if not self.process.is_alive():
                 raise self._dead("while the main process waited for its answer")
             if self.timeout is not None and time.monotonic() - start > self.timeout:
-                raise WorkerCrashedError(self.index, f"did not answer within {self.timeout} s (still alive: hung?)")
+                if self.starting:
+                    what = f"was not ready after {self.timeout} s (still alive: hung while building its env?)"
+                else:
+                    what = f"did not answer within {self.timeout} s (still alive: hung?)"
+                raise WorkerCrashedError(self.index, what)
         try:
             message = self.conn.recv()
         except (EOFError, ConnectionResetError, OSError) as error:
@@ -112,7 +117,11 @@ class SafeSubprocVecEnv(SubprocVecEnv):
     :param env_fns: environment constructors, one per worker
     :param start_method: multiprocessing start method (default as SB3: ``forkserver`` where available, else ``spawn``)
     :param poll_interval: seconds between liveness checks while waiting for a worker (does not delay answers)
-    :param timeout: seconds without an answer after which a live worker counts as hung (None: wait while it lives)
+    :param timeout: seconds without an answer after which a live worker counts as hung (None: wait while it lives),
+        once every worker has started
+    :param startup_timeout: seconds a live worker may take to start and build its env (None: wait while it lives);
+        apart from ``timeout``, since importing torch and building an env take far longer than a step on a busy
+        machine (as the Ray VecEnv's and the samplers' ``startup_timeout``)
     """
 
     def __init__(
@@ -121,13 +130,15 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         start_method: str | None = None,
         poll_interval: float = 0.2,
         timeout: float | None = None,
+        startup_timeout: float | None = 300.0,
     ) -> None:
         if len(env_fns) == 0:
             raise ValueError("env_fns must hold at least one environment constructor, got an empty list")
         if not poll_interval > 0:
             raise ValueError(f"poll_interval must be > 0 seconds, got {poll_interval!r}")
-        if timeout is not None and not timeout > 0:
-            raise ValueError(f"timeout must be None or > 0 seconds, got {timeout!r}")
+        for name, value in (("timeout", timeout), ("startup_timeout", startup_timeout)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be None or > 0 seconds, got {value!r}")
         ctx = worker_context(start_method)
         self.waiting = False
         self.closed = False
@@ -135,7 +146,8 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         for index, env_fn in enumerate(env_fns):
             process, remote = start_worker(ctx, _env_worker, (cloudpickle.dumps(env_fn),), f"SafeSubprocVecEnv-worker-{index}")
             self.processes.append(process)
-            pipes.append(_WorkerPipe(remote, process, index, poll_interval, timeout))
+            pipes.append(_WorkerPipe(remote, process, index, poll_interval, startup_timeout))
+            pipes[-1].starting = True
         self.remotes = tuple(pipes)
         try:
             self.remotes[0].send(("get_spaces", None))
@@ -144,6 +156,8 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         except WorkerCrashedError:
             self._shutdown()
             raise
+        for pipe in pipes:  # every worker has answered: from now on, an answer is a step's
+            pipe.timeout, pipe.starting = timeout, False
 
     def step_async(self, actions: np.ndarray) -> None:
         try:
