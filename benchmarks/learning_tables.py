@@ -158,6 +158,7 @@ def per_machine(runs: list[dict], value: Callable[[dict], float | None], digits:
 
 
 def wall_minutes(run: dict) -> float:
+    """A run's wall-clock minutes while its process lived (evaluations and pauses included)."""
     return run["wall_s"] / 60
 
 

@@ -64,11 +64,17 @@ class _WorkerPipe:
     """The main process's end of one worker's pipe: ``recv`` polls with a timeout and checks the worker is alive."""
 
     def __init__(
-        self, conn: Connection, process: BaseProcess, index: int, poll_interval: float, timeout: float | None
+        self,
+        conn: Connection,
+        process: BaseProcess,
+        index: int,
+        poll_interval: float,
+        timeout: float | None,
+        starting: bool = False,
     ) -> None:
         self.conn, self.process, self.index = conn, process, index
         self.poll_interval, self.timeout = poll_interval, timeout
-        self.starting = False  # while True, a timeout means the worker never came up (it is still building its env)
+        self.starting = starting  # while True, a timeout means the worker never came up (still building its env)
 
     def _dead(self, what: str) -> WorkerCrashedError:
         self.process.join(timeout=1.0)
@@ -146,8 +152,7 @@ class SafeSubprocVecEnv(SubprocVecEnv):
         for index, env_fn in enumerate(env_fns):
             process, remote = start_worker(ctx, _env_worker, (cloudpickle.dumps(env_fn),), f"SafeSubprocVecEnv-worker-{index}")
             self.processes.append(process)
-            pipes.append(_WorkerPipe(remote, process, index, poll_interval, startup_timeout))
-            pipes[-1].starting = True
+            pipes.append(_WorkerPipe(remote, process, index, poll_interval, startup_timeout, starting=True))
         self.remotes = tuple(pipes)
         try:
             self.remotes[0].send(("get_spaces", None))
