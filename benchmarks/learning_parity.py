@@ -159,7 +159,6 @@ def l2m2d_bf16_report(results: list[dict], pending: list[str]) -> dict:
         if not runs:
             continue
         final = {y: curves[(name, y)][1][:, -1] for y in ("steps", "reward")}
-
         cpu = [c for c in map(cpu_per_1k_updates, runs) if c is not None]
         summary[name] = {"seeds": [r["seed"] for r in runs], "cpu_s_per_1k_updates": cpu}
         per_seed = ", ".join(

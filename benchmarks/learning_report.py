@@ -148,9 +148,9 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         means = r["rewards"].mean(axis=1)
         per_seed = ", ".join(f"{seed}: {m:.2f}" for seed, m in zip(r["runs"], means, strict=True))
         table += f"| {algo} | {per_seed} | {means.mean():.2f} ± {means.std():.2f} | {np.median(r['rewards']):.2f} "
-        _, cpu_cell = cpu_minutes([run for run in results if run["algo"] == algo])
-        wall_cell = per_machine([run for run in results if run["algo"] == algo], wall_minutes)
-        table += f"| {r['rewards'].min():.2f} | {wall_cell} | {cpu_cell} |\n"
+        algo_runs = [run for run in results if run["algo"] == algo]
+        _, cpu_cell = cpu_minutes(algo_runs)
+        table += f"| {r['rewards'].min():.2f} | {per_machine(algo_runs, wall_minutes)} | {cpu_cell} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
     if suite in TARGETS and "d4td3" in per_algo:

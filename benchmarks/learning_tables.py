@@ -73,10 +73,15 @@ def runs_machine(results: list[dict]) -> str:
         f"\nRuns made on: {values(lambda m: m.get('cpu'))}, {values(lambda m: m.get('cores'))} cores; {versions}; "
         f"{dates[0]} to {dates[-1]}.\n"
     )
-    by_cpu = runs_by([r for r in results if r.get("machine")], lambda r: str(r["machine"].get("cpu")))
+    by_cpu = runs_by([r for r in results if r.get("machine")], run_cpu)
     if len(by_cpu) > 1:  # a table's wall-clock then averages machines of different speeds: say which run ran where
         text += f"Per machine: {describe_groups(by_cpu)}.\n"
     return text
+
+
+def run_cpu(result: dict) -> str:
+    """The CPU a run was made on, from its ``machine`` ("?" where it has none)."""
+    return str((result.get("machine") or {}).get("cpu", "?"))
 
 
 def runs_by(results: list[dict], key: Callable[[dict], str]) -> dict[str, list[str]]:
@@ -150,7 +155,7 @@ def per_machine(runs: list[dict], value: Callable[[dict], float | None], digits:
     by_cpu: dict[str, list[float]] = {}
     for r in runs:
         if (v := value(r)) is not None:
-            by_cpu.setdefault(str(r.get("machine", {}).get("cpu", "?")), []).append(v)
+            by_cpu.setdefault(run_cpu(r), []).append(v)
     if len(by_cpu) <= 1:
         values = next(iter(by_cpu.values()), [])
         return f"{np.mean(values):.{digits}f}" if values else "-"
