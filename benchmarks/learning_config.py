@@ -118,14 +118,16 @@ SUITES = {
         env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
         precision="fp32",  # made before the L2M ymls moved to bf16
     ),
-    # issue 15: D4TD3 on the 3D walker, 300k updates; the checkpoint stays, so raising n_timesteps (2_211_000: 1M
-    # updates) goes on from it in a later session. Its first run (bf16 on AMX, 299,990 updates: its resume lost a
+    # issue 15: D4TD3 on the 3D walker, at least 300k updates; the checkpoint stays, so raising n_timesteps (2_211_000:
+    # 1M updates) goes on from it in a later session. Its first run (bf16 on AMX, 299,990 updates: its resume lost a
     # training call) lost its checkpoint with its machine; it is made again in "auto", bf16 only where native (emulated
     # bf16 is ~20x slower than fp32), and the result records the precision it ran in
     "l2m_long": Suite(
         envs=("L2MWalkAround-v0",),
         algos=("d4td3",),
-        n_timesteps=671_000,  # 11k learning starts + 300k updates x 2.2 steps
+        # 11k learning starts + updates x 2.2 steps: 671_000 is 300k updates (its result: the first milestone),
+        # 891_000 400k; raised a step at a time, each budget's result kept in the next one's milestones
+        n_timesteps=891_000,
         checkpoint_freq=22_000,
         test_every_updates=500,
         final_episodes=50,

@@ -150,6 +150,25 @@ def _truncate_tests(path: Path, timesteps: int) -> None:
     atomic_save(path, "csv", write)  # a kill here must not lose the tests before the checkpoint
 
 
+#: what a budget's result keeps when a kept checkpoint goes on past it (its Experiment 2 and what it cost)
+MILESTONE_KEYS = ("n_timesteps", "n_updates", "precision", "wall_s", "cpu_s", "threads", "machine", "final_episodes")
+
+
+def _keep_milestone(folder: Path, state: dict) -> None:
+    """Before a kept checkpoint goes on past its budget, copy the finished result of that budget into the state's
+    ``milestones`` (which the next ``result.json`` carries): its Experiment 2 is not lost when that file is replaced.
+
+    :param folder: the run's results folder, holding an earlier budget's ``result.json``, if any
+    :param state: the state loaded from the checkpoint
+    """
+    path = folder / "result.json"
+    if not path.is_file():
+        return
+    old, milestones = json.loads(path.read_text()), state.get("milestones", [])
+    if old.get("timesteps") == state["timesteps"] and all(m["n_updates"] != old["n_updates"] for m in milestones):
+        state["milestones"] = [*milestones, {key: old[key] for key in MILESTONE_KEYS if key in old}]
+
+
 def _write_env_args(folder: Path, env_id: str, kwargs: dict) -> None:
     """``<folder>/<env>/args.yml`` with the env kwargs, as the zoo writes it: Experiment 2 (``evaluate_run``) and
     ``rl_zoo3 enjoy`` then play the env the run trained on (``model="2D"``, the dynamics)."""
@@ -208,6 +227,7 @@ def run_job(
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         model.set_random_seed(seed + state["timesteps"])  # the lost episode's env state cannot be restored
         _truncate_tests(folder / "test_episodes.csv", state["timesteps"])
+        _keep_milestone(folder, state)
     eval_env = make_vec_env(env_id, n_envs=1, env_kwargs=suite.env_kwargs or None) if suite.eval_freq else None
     run = RunCallback(folder, suite, seed, state, eval_env, checkpoints)
     callbacks: list[BaseCallback] = []

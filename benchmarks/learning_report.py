@@ -8,6 +8,7 @@ listed, not used.
 
 from __future__ import annotations
 
+import csv
 import tempfile
 from pathlib import Path
 
@@ -42,6 +43,8 @@ TARGETS = {
     "l2m2d": (500.0, "D4TD3 walking at least 500 steps on average", False),
     "l2m_long": (259.0, "beat the paper's TD3, 259 steps (moonshot: the paper's D4TD3, 2070 steps)", True),
 }
+#: Experiment 1's test episodes in a run folder (``TestEpisodeCallback``'s CSV)
+TESTS = "test_episodes.csv"
 # notes kept at the top of a suite's table when it is regenerated (issue 15: the l2m runs predate the new dynamics)
 NOTES = {
     "l2m": (
@@ -50,6 +53,13 @@ NOTES = {
         "193 steps and misses the original's joint angles by 8.2 deg RMS over 50 steps (`reflex_walk.md`). "
         "The original's dynamics (`dynamics=\"osim\"`), under which that controller walks the original's 10 s, "
         "are the default now; the learning issue re-runs these results on them.\n\n"
+    ),
+    "l2m_long": (
+        "> **Replaces** the first 300k run (bf16 on an Intel Xeon with AMX, 299,990 updates, 2.7 CPU-hours: "
+        "Experiment 2's mean 355.8 steps and 29.72 reward), whose checkpoint was lost with its machine; the run "
+        "below was made again from the start, same seed and configuration, in fp32 on an AMD EPYC (no native "
+        "bf16). With one run each, precision and machine cannot be told apart from the run-to-run spread "
+        "(the planar walker's D4TD3 seeds: 500.0 to 1076.8 steps).\n\n"
     ),
 }
 
@@ -93,6 +103,25 @@ def mujoco_report(results: list[dict], pending: list[str]) -> dict:
     )
     write_report("learning_mujoco", table, summary, results, pending)
     return summary
+
+
+def milestones_table(results: list[dict]) -> str:
+    """Experiment 2 at each budget a kept run was trained to (its ``milestones``, then the result itself), and what
+    each cost; empty when no run went on past a budget."""
+    runs = [r for r in results if r.get("milestones")]
+    if not runs:
+        return ""
+    table = "\n## Experiment 2 at each budget\n\nThe same run, trained on from its kept checkpoint (model and replay "
+    table += "buffer); CPU-hours and wall-clock hours are cumulative.\n\n"
+    table += "| run | updates | precision | steps mean | steps std | reward mean | CPU h | wall-clock h | made on |\n"
+    table += "|---|---:|---|---:|---:|---:|---:|---:|---|\n"
+    for r in runs:
+        for m in [*r["milestones"], r]:
+            steps, rewards = np.array(m["final_episodes"]["steps"]), np.array(m["final_episodes"]["rewards"])
+            table += f"| {r['algo']} seed {r['seed']} | {m['n_updates']} | {m['precision']} | {steps.mean():.1f} "
+            table += f"| {steps.std():.1f} | {rewards.mean():.2f} | {m['cpu_s'] / 3600:.1f} | {m['wall_s'] / 3600:.1f} "
+            table += f"| {m['machine']['cpu']}, {m['machine']['date'][:10]} |\n"
+    return table
 
 
 def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> dict:
@@ -159,12 +188,17 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         met = steps > goal if strictly else steps >= goal
         seeds = len(per_algo["d4td3"]["runs"])
         table += f"\nTarget: {text}. D4TD3: {steps:.1f} mean steps over {seeds} seed(s): {'met' if met else 'not met'}.\n"
-    table += footer(pending, results)
+    table += milestones_table(results) + footer(pending, results)
     with tempfile.TemporaryDirectory() as staged:  # the finished runs only (a run in progress would cut the band)
         for r in results:
-            (Path(staged) / r["algo"]).mkdir(exist_ok=True)
             run = run_dir(suite, r["algo"], env_id, r["seed"])
-            (Path(staged) / r["algo"] / run.name).symlink_to(run.resolve(), target_is_directory=True)
+            # a run going on past its result (a raised budget) has test episodes after it: the result's only
+            tests = Path(staged) / r["algo"] / run.name / TESTS
+            tests.parent.mkdir(parents=True)
+            with open(run / TESTS, newline="") as source, open(tests, "w", newline="") as target:
+                header, *rows = list(csv.reader(source))
+                end = r.get("timesteps", float("inf"))  # results from before it was recorded: every row
+                csv.writer(target).writerows([header, *(row for row in rows if int(row[3]) <= end)])
         png = common.RESULTS / f"learning_{suite}.png"
         plot_learning_curves(staged, env_id, list(per_algo), png, "updates", "reward", CURVE_SMOOTHING)
     summary = {a: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()} for a, r in per_algo.items()}

@@ -15,7 +15,8 @@ checkpoint (model, replay buffer, state) is outside the work tree, in
 ``~/.cache/sb3_d4td3/learning/<suite>/<algo>/<env>_<seed + 1>/checkpoint/`` (``$SB3_D4TD3_CHECKPOINTS`` instead of
 ``~/.cache/sb3_d4td3/learning``); a ``checkpoint/`` left in the run's folder by an earlier runner is resumed from.
 A suite with ``keep_checkpoint`` (``l2m_long``) keeps its final checkpoint: raise its ``n_timesteps`` and the same
-command goes on from it (a result.json with fewer steps than the suite's budget counts as unfinished). A finished
+command goes on from it (a result.json with fewer steps than the suite's budget counts as unfinished; its result is
+kept in the longer run's ``milestones``). A finished
 run short of its suite's ``min_updates`` (``l2m2d``'s resumed runs made 99,990 of 100k) is made again from the start
 in ``redo/`` beside its checkpoints, resumable like any run, and replaces the old run's folder once it is done.
 Evaluations are in ``evaluations.npz`` (the format of SB3's ``EvalCallback``) and Experiment 1's test episodes in

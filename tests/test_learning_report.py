@@ -118,6 +118,32 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     assert (folders[1] / f"learning_{suite}.png").is_file() and not (folders[1] / "learning_l2m.md").exists()
 
 
+def test_a_run_trained_on_past_its_budget_keeps_each_budget_and_only_its_own_tests(folders, monkeypatch):
+    env, machine = "L2MWalkAround-v0", {"cpu": "x", "cores": 2, "date": "2026-01-02 03:04:05 UTC", "versions": {}}
+    first = {"n_timesteps": 671_000, "n_updates": 300_000, "precision": "fp32", "wall_s": 7200.0, "cpu_s": 3600.0}
+    first.update(machine=machine, final_episodes={"rewards": [1.0, 3.0], "steps": [100, 300], "max_steps": 2500})
+    episodes = {"rewards": [5.0, 7.0], "steps": [400, 600], "max_steps": 2500}
+    _finish("l2m_long", "d4td3", env, 0, n_timesteps=891_000, n_updates=400_000, precision="fp32", cpu_s=7200.0,
+            timesteps=12_122, machine=machine, final_episodes=episodes, milestones=[first])  # fmt: skip
+    with open(learning_config.run_dir("l2m_long", "d4td3", env, 0) / "test_episodes.csv", "a") as file:
+        file.write("1000,3.0,95,13222\n")  # the run going on past its result: not plotted with it
+    plotted = {}
+
+    def spy(folder, env_id, *args):
+        plotted.update({algo: [len(c) for c in runs] for algo, runs in plot.load_learning_curves(folder, env_id).items()})
+        return original(folder, env_id, *args)
+
+    original = plot.plot_learning_curves
+    monkeypatch.setattr(plot, "plot_learning_curves", spy)
+    learning_report.main()
+    assert plotted == {"d4td3": [2]}
+    table = (folders[1] / "learning_l2m_long.md").read_text()
+    # steps 200 ± 100 and reward 2 at 300k; 500 ± 100 and 6 at 400k (the result: 600 s wall-clock)
+    assert "| d4td3 seed 0 | 300000 | fp32 | 200.0 | 100.0 | 2.00 | 1.0 | 2.0 | x, 2026-01-02 |" in table
+    assert "| d4td3 seed 0 | 400000 | fp32 | 500.0 | 100.0 | 6.00 | 2.0 | 0.2 | x, 2026-01-02 |" in table
+    assert learning_report.milestones_table([first]) == ""  # a run never trained past its budget: no such table
+
+
 def _evals(*finals):
     return {"timesteps": [5000, 10000], "results": [[1.0, 1.0], list(finals)], "ep_lengths": [[10, 10], [10, 10]]}
 

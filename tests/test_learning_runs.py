@@ -110,6 +110,10 @@ def test_a_resumed_run_ends_like_an_uncut_one(tmp_path, monkeypatch, legacy, tor
     assert not learning_runs.finished("tiny", tmp_path / "kept")
     longer = learning_job.run_job("tiny", "td3", "Pendulum-v1", 0, tmp_path / "kept")
     assert longer["n_updates"] == 750 and longer["resumes"] == 1 and longer["evals"]["timesteps"][-1] == 1750
+    # the earlier budget's result (its Experiment 2, its cost) is kept in the longer run's milestones
+    assert [(m["n_timesteps"], m["n_updates"], m["cpu_s"]) for m in longer["milestones"]] == [
+        (kept["n_timesteps"], kept["n_updates"], kept["cpu_s"])
+    ]
 
 
 def test_a_run_short_of_min_updates_is_made_again_beside_the_old_one(tmp_path, monkeypatch):
@@ -191,7 +195,7 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
     finally:
         env.close()
     long = SUITES["l2m_long"]
-    assert long.n_timesteps == 11_000 + 300_000 * 22 // 10 and long.seeds == (0,) and long.keep_checkpoint
+    assert long.n_timesteps == 11_000 + 400_000 * 22 // 10 and long.seeds == (0,) and long.keep_checkpoint
     assert long.min_updates == 300_000
     assert long.algos == ("d4td3",) and long.env_kwargs["model"] == "3D"
     assert learning_runs.jobs(["l2m_long"], [0, 1, 2]) == [("l2m_long", "d4td3", "L2MWalkAround-v0", 0)]
