@@ -126,8 +126,9 @@ SUITES = {
         envs=("L2MWalkAround-v0",),
         algos=("d4td3",),
         # 11k learning starts + updates x 2.2 steps: 671_000 is 300k updates (its result: the first milestone),
-        # 891_000 400k, 1_001_000 450k; raised a step at a time, each budget's result kept in the next one's milestones
-        n_timesteps=1_001_000,
+        # 891_000 400k, 1_001_000 450k, 1_111_000 500k; raised a step at a time, each budget's result kept in the
+        # next one's milestones
+        n_timesteps=1_111_000,
         checkpoint_freq=22_000,
         test_every_updates=500,
         final_episodes=50,

@@ -195,7 +195,7 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
     finally:
         env.close()
     long = SUITES["l2m_long"]
-    assert long.n_timesteps == 11_000 + 450_000 * 22 // 10 and long.seeds == (0,) and long.keep_checkpoint
+    assert long.n_timesteps == 11_000 + 500_000 * 22 // 10 and long.seeds == (0,) and long.keep_checkpoint
     assert long.min_updates == 300_000
     assert long.algos == ("d4td3",) and long.env_kwargs["model"] == "3D"
     assert learning_runs.jobs(["l2m_long"], [0, 1, 2]) == [("l2m_long", "d4td3", "L2MWalkAround-v0", 0)]
