@@ -15,7 +15,7 @@ MUJOCO_OLDEST := $(shell sed -n 's/^ *mujoco>=\([0-9.]*\),.*/\1/p' setup.cfg)
 LATEST_VENV := .venv-latest
 LOCK_VENV := .venv-lock
 
-.PHONY: install train test test-fast docs test-sb3 test-mujoco-oldest test-latest lint lock clean
+.PHONY: install train test test-fast test-isa docs test-sb3 test-mujoco-oldest test-latest lint lock clean
 
 # A new lock (or new metadata) rebuilds the environment from nothing: no package survives from an older set.
 $(VENV)/.installed: $(LOCK) setup.cfg setup.py pyproject.toml
@@ -44,7 +44,7 @@ lint: install
 	$(VENV)/bin/ruff format --check $(LINTED)
 	$(VENV)/bin/mypy sb3_d4td3
 
-test: install lint test-mujoco-oldest test-sb3 docs
+test: install lint test-isa test-mujoco-oldest test-sb3 docs
 	SB3_D4TD3_LOCK=$(LOCK) $(PYTEST) $(PARALLEL) --durations=20 tests  # the slowest tests named: where CI time goes
 
 # The Sphinx site, warnings as errors (-E: every page re-read, so no warning hides behind an incremental build).
@@ -54,6 +54,11 @@ docs: install
 # While working: everything but the tests marked slow, no lint.
 test-fast: install
 	$(PYTEST) $(PARALLEL) -m "not slow" tests
+
+# The precision tests on every CPU path of bfloat16 matmuls this machine reaches (AMX, AVX512-BF16, emulated), each
+# under a cap of oneDNN's instruction set; the summary names the paths it could not reach here.
+test-isa: install
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) tests/isa_paths.py
 
 # SB3's own TD3 tests, from the installed SB3 version's sdist, with TD3 replaced by D4TD3.
 test-sb3: install

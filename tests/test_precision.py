@@ -22,8 +22,15 @@ def test_bad_precision_names_the_argument(value):
         D4TD3("MlpPolicy", "Pendulum-v1", precision=value)
 
 
+@pytest.fixture
+def uncapped(monkeypatch):
+    """No oneDNN cap: the CPU's capabilities alone (monkeypatched by the test) set the path."""
+    for name in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+        monkeypatch.delenv(name, raising=False)
+
+
 @pytest.mark.parametrize("native", [False, True])
-def test_bf16_warns_on_a_cpu_without_native_bfloat16(native, tmp_path, monkeypatch):
+def test_bf16_warns_on_a_cpu_without_native_bfloat16(native, tmp_path, monkeypatch, uncapped):
     monkeypatch.setattr(th.cpu, "get_capabilities", lambda: {"amx_bf16": native, "avx512_bf16": False, "avx2": True})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -35,7 +42,7 @@ def test_bf16_warns_on_a_cpu_without_native_bfloat16(native, tmp_path, monkeypat
     assert len(messages) == (0 if native else 2) and all('precision="fp32"' in m for m in messages)
 
 
-def test_auto_is_bf16_where_native_and_chosen_again_where_the_model_is_loaded(tmp_path, monkeypatch):
+def test_auto_is_bf16_where_native_and_chosen_again_where_the_model_is_loaded(tmp_path, monkeypatch, uncapped):
     def cpu(native: bool) -> None:
         monkeypatch.setattr(th.cpu, "get_capabilities", lambda: {"amx_bf16": False, "avx512_bf16": native})
 
@@ -179,13 +186,11 @@ def test_bf16_target_copies_follow_the_targets_through_updates_and_loads(tmp_pat
     assert actor_target is fp32.actor_target and critic_target is fp32.critic_target  # fp32: the targets themselves
 
 
-BF16_MATMULS = th.backends.mkldnn.is_available() and th.ops.mkldnn._is_mkldnn_bf16_supported()
-
-
-@pytest.mark.skipif(not BF16_MATMULS, reason="this CPU has no bfloat16 matmuls")
-def test_bf16_output_layer_multiplies_in_bfloat16_with_float32_outputs():
-    """The critics' float32 output layer: its weights rounded to bfloat16 in the product, its sums and outputs in
-    float32. Oracle: the same layer in plain float32 on the bfloat16-rounded weights, and on the exact ones."""
+def test_bf16_output_layer_multiplies_with_float32_outputs_as_its_path_does(onednn_bf16_path):
+    """The critics' float32 output layer under oneDNN's bf16 math mode: sums and outputs in float32 on every path;
+    on AMX its weights are rounded to bfloat16 in the product, on AVX512-BF16 and where bfloat16 is emulated the
+    product is plain float32. Oracles: the layer in plain float32 on the bfloat16-rounded weights, and on the exact
+    ones; the path is the one oneDNN reports taking (``ONEDNN_VERBOSE``)."""
     model = D4TD3("MlpPolicy", "Pendulum-v1", precision="bf16", **SMALL)
     out = model.critic.layers[-1]
     hidden = th.rand(2, 64, out.weight.shape[1]).to(th.bfloat16).float()  # the bfloat16 activations it gets
@@ -198,8 +203,9 @@ def test_bf16_output_layer_multiplies_in_bfloat16_with_float32_outputs():
             got = th.baddbmm(out.bias, hidden, out.weight)
     assert th.backends.mkldnn.matmul.fp32_precision != "bf16"  # restored
     assert got.dtype == th.float32
-    th.testing.assert_close(got, rounded, rtol=1e-5, atol=1e-6)
-    assert not th.allclose(got, exact, rtol=1e-6, atol=0)
+    oracle, other = (rounded, exact) if onednn_bf16_path == "amx" else (exact, rounded)
+    th.testing.assert_close(got, oracle, rtol=1e-5, atol=1e-6)
+    assert not th.allclose(got, other, rtol=1e-6, atol=0)
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
@@ -232,3 +238,41 @@ def test_float32_matmuls_is_a_no_op_in_fp32_and_restores_after_an_error():
         assert th.backends.mkldnn.matmul.fp32_precision == "bf16"
         raise RuntimeError("inside")
     assert th.backends.mkldnn.matmul.fp32_precision == before
+
+
+@pytest.mark.parametrize(
+    ("cap", "amx", "avx512_bf16", "expected"),
+    [
+        (None, True, True, "amx"),
+        ("AVX512_CORE_AMX", True, True, "amx"),
+        ("avx10_1_512_amx", True, True, "amx"),  # an alias, in any case
+        ("AVX512_CORE_FP16", True, True, "avx512_bf16"),  # below AMX: the AMX CPU's AVX512-BF16 path
+        ("AVX512_CORE_BF16", True, True, "avx512_bf16"),
+        ("AVX512_CORE", True, True, "emulated"),  # torch still calls bf16 supported here
+        ("AVX2", True, True, "emulated"),
+        (None, False, True, "avx512_bf16"),
+        ("AVX512_CORE_AMX", False, True, "avx512_bf16"),  # a cap above the CPU: the CPU's own path
+        ("DEFAULT", False, True, "avx512_bf16"),
+        (None, False, False, "emulated"),
+        ("AVX512_CORE_AMX", False, False, "emulated"),
+    ],
+)
+def test_cpu_bf16_path_is_the_cpus_capped_by_onednns_isa(cap, amx, avx512_bf16, expected, monkeypatch, uncapped):
+    from sb3_d4td3.common.precision import cpu_bf16_path, native_bf16
+
+    monkeypatch.setattr(th.cpu, "get_capabilities", lambda: {"amx_bf16": amx, "avx512_bf16": avx512_bf16})
+    if cap is not None:
+        monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", cap)
+    assert cpu_bf16_path() == expected
+    assert native_bf16("cpu") == (expected != "emulated")
+
+
+def test_cpu_bf16_path_is_the_kernel_onednn_runs(onednn_bf16_path):
+    """On this machine, under this process's cap (``make test-isa`` runs it under each): the predicted path is the
+    one oneDNN reports running, and ``"auto"`` chooses bf16 exactly where that path is native and at parity."""
+    from sb3_d4td3.common.precision import AUTO_BF16_PATHS, cpu_bf16_path
+
+    assert cpu_bf16_path() == onednn_bf16_path
+    for algo in (D4TD3, D4PG):
+        model = algo("MlpPolicy", "Pendulum-v1", precision="auto", device="cpu", **SMALL)
+        assert model.policy.precision == ("bf16" if onednn_bf16_path in AUTO_BF16_PATHS else "fp32")

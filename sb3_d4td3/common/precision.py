@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import os
 from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
@@ -41,25 +42,66 @@ def resolve_precision(precision: str, device: th.device | str) -> str:
     :param device: the device of the networks
     """
     if precision == "auto":
-        return "bf16" if native_bf16(device) else "fp32"
+        device = th.device(device)
+        native = native_bf16(device) and (device.type != "cpu" or cpu_bf16_path() in AUTO_BF16_PATHS)
+        return "bf16" if native else "fp32"
     return precision
 
 
+#: the paths of a CPU's bfloat16 matmuls (oneDNN's kernels): AMX tiles, AVX512-BF16 dot products, or emulation
+CPU_BF16_PATHS = ("amx", "avx512_bf16", "emulated")
+#: the CPU paths on which ``"auto"`` chooses bf16: native, and at parity with fp32 in learning
+#: (``benchmarks/results/bf16_parity.md``)
+AUTO_BF16_PATHS = ("amx", "avx512_bf16")
+#: oneDNN's instruction sets in order, as ``ONEDNN_MAX_CPU_ISA`` names them (aliases share a rank)
+ONEDNN_ISAS = {
+    **dict.fromkeys(("SSE41",), 0),
+    **dict.fromkeys(("AVX",), 1),
+    **dict.fromkeys(("AVX2",), 2),
+    **dict.fromkeys(("AVX2_VNNI",), 3),
+    **dict.fromkeys(("AVX2_VNNI_2",), 4),
+    **dict.fromkeys(("AVX512_CORE",), 5),
+    **dict.fromkeys(("AVX512_CORE_VNNI",), 6),
+    **dict.fromkeys(("AVX512_CORE_BF16",), 7),
+    **dict.fromkeys(("AVX512_CORE_FP16", "AVX10_1_512"), 8),
+    **dict.fromkeys(("AVX512_CORE_AMX", "AVX10_1_512_AMX"), 9),
+    **dict.fromkeys(("AVX512_CORE_AMX_FP16", "AVX10_1_512_AMX_FP16"), 10),
+    **dict.fromkeys(("AVX10_2_512",), 11),
+    **dict.fromkeys(("AVX10_2_512_AMX_2",), 12),
+}
+
+
+def cpu_bf16_path() -> str:
+    """The path of this process's bfloat16 matmuls on the CPU, one of :data:`CPU_BF16_PATHS`: what the CPU has
+    (``torch.cpu.get_capabilities()``) capped by ``ONEDNN_MAX_CPU_ISA`` (or ``DNNL_MAX_CPU_ISA``), which oneDNN reads
+    once, at its first use. ``torch.cpu.get_capabilities()`` ignores the cap, and so does torch's own query
+    (``torch.ops.mkldnn._is_mkldnn_bf16_supported()``) under a cap of ``AVX512_CORE``, where the matmuls are
+    emulated (slower than float32); this torch without ``get_capabilities``: that query alone.
+    """
+    get_capabilities = getattr(th.cpu, "get_capabilities", None)
+    if get_capabilities is None:
+        return "avx512_bf16" if th.ops.mkldnn._is_mkldnn_bf16_supported() else "emulated"
+    capabilities = get_capabilities()
+    cap = (os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "").strip().upper()
+    rank = ONEDNN_ISAS.get(cap, len(ONEDNN_ISAS))  # none, "ALL", "DEFAULT" (or a name oneDNN ignores): no cap
+    if capabilities.get("amx_bf16") and rank >= ONEDNN_ISAS["AVX512_CORE_AMX"]:
+        return "amx"
+    if capabilities.get("avx512_bf16") and rank >= ONEDNN_ISAS["AVX512_CORE_BF16"]:
+        return "avx512_bf16"
+    return "emulated"
+
+
 def native_bf16(device: th.device | str) -> bool:
-    """Whether ``device`` multiplies bfloat16 natively: a CUDA device that supports it, or a CPU with AMX-BF16 or
-    AVX512-BF16 (``torch.cpu.get_capabilities()``; True where this torch cannot tell). Elsewhere bfloat16 matmuls
-    are emulated, and ``"bf16"`` can run slower than ``"fp32"``.
+    """Whether ``device`` multiplies bfloat16 natively: a CUDA device that supports it, or a CPU whose
+    :func:`cpu_bf16_path` is AMX or AVX512-BF16 (True on other devices). Elsewhere bfloat16 matmuls are emulated,
+    and ``"bf16"`` can run slower than ``"fp32"``.
 
     :param device: the device of the networks
     """
     device = th.device(device)
     if device.type == "cuda":
         return th.cuda.is_bf16_supported()
-    get_capabilities = getattr(th.cpu, "get_capabilities", None)
-    if device.type != "cpu" or get_capabilities is None:
-        return True
-    capabilities = get_capabilities()
-    return bool(capabilities.get("amx_bf16") or capabilities.get("avx512_bf16"))
+    return device.type != "cpu" or cpu_bf16_path() != "emulated"
 
 
 def autocast(precision: str, device: th.device | str) -> contextlib.AbstractContextManager:
