@@ -156,3 +156,77 @@ def test_format_table():
     table = format_table(results, "L2MWalkAround-v0", 2, 2500, 0)
     assert "| d4td3 | 2 | 4 | 4.00 | 2.24 | 10.0 | 0.0 |" in table
     assert "2 episodes per run (reset seeds 0-1), at most 2500 steps" in table
+
+
+class _Constant:
+    """An agent that always takes one action (SB3's ``predict`` interface)."""
+
+    def __init__(self, action):
+        self.action = np.asarray(action, dtype=np.float32)
+
+    def predict(self, obs, deterministic=True):
+        return np.repeat(self.action[None], len(obs), axis=0), None
+
+
+def test_episode_record_is_the_episode_summed_by_hand():
+    """The record of a planar-walker episode against the same episode stepped by hand: its reward terms summed, the
+    pelvis's path length and its displacement along each step's target direction, speeds, footsteps and targets."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_d4td3.envs.l2m.reward import REWARD_TERMS
+    from sb3_d4td3.experiments.episodes import play_episode
+
+    kwargs = {"model": "2D", "max_episode_steps": 150}
+    action = np.full(22, 0.05)
+    action[[0, 3, 11]] = 0.6  # lopsided: it moves before it falls
+    records: list = []
+    venv = make_vec_env("L2MWalkAround-v0", n_envs=1, env_kwargs=kwargs)
+    total, steps = play_episode(_Constant(action), venv, seed=3, record=records)
+    venv.close()
+    (record,) = records
+
+    env = gym.make("L2MWalkAround-v0", **kwargs)
+    _, info = env.reset(seed=3)
+    position, done, n = np.asarray(info["pelvis_pos"][:2]), False, 0
+    terms, path, along, speeds, target_speeds, reward_sum = dict.fromkeys(REWARD_TERMS, 0.0), 0.0, 0.0, [], [], 0.0
+    while not done:
+        _, reward, terminated, truncated, info = env.step(action.astype(np.float32))
+        reward_sum, n, done = reward_sum + reward, n + 1, terminated or truncated
+        for term in REWARD_TERMS:
+            terms[term] += info[f"reward_{term}"]
+        step = np.asarray(info["pelvis_pos"][:2]) - position
+        position = position + step
+        path += float(np.hypot(*step))
+        direction = np.asarray(info["v_tgt"][:2]) / np.linalg.norm(info["v_tgt"][:2])
+        along += float(step @ direction)
+        speeds.append(np.hypot(*info["pelvis_vel"][:2]))
+        target_speeds.append(np.hypot(*info["v_tgt"][:2]))
+    env.close()
+
+    assert (record.steps, steps) == (n, n) and record.reward == pytest.approx(reward_sum) == pytest.approx(total)
+    for term in REWARD_TERMS:
+        assert record.terms[term] == pytest.approx(terms[term], abs=1e-9), term
+    assert sum(record.terms[t] for t in REWARD_TERMS) == pytest.approx(record.reward)  # the terms make the reward
+    assert record.terms["alive"] == pytest.approx(0.1 * n)
+    assert record.distance == pytest.approx(path) and record.distance > 0.05  # it moved
+    assert record.distance_to_target == pytest.approx(along) and abs(along) <= path
+    assert record.mean_speed == pytest.approx(np.mean(speeds))
+    assert record.mean_target_speed == pytest.approx(np.mean(target_speeds))
+    assert (record.footsteps, record.targets_reached) == (info["footsteps"], info["targets_reached"])
+    as_dict = record.to_dict()
+    assert json.loads(json.dumps(as_dict)) == as_dict and as_dict["terms"]["alive"] == pytest.approx(0.1 * n)
+
+
+def test_format_behaviour_table_means_and_drops_unreported_columns():
+    from sb3_d4td3.experiments.evaluate import format_behaviour_table
+
+    l2m = [
+        {"reward": 1.0, "steps": 10, "terms": {"alive": 1.0, "target_bonus": 0.0}, "footsteps": 2, "distance": 0.5},
+        {"reward": 3.0, "steps": 30, "terms": {"alive": 3.0, "target_bonus": 0.0}, "footsteps": 4, "distance": 1.5},
+    ]
+    hopper = [{"reward": 5.0, "steps": 7, "terms": {"forward": 4.0}, "distance": 2.0}]
+    table = format_behaviour_table({"d4td3 seed 0": l2m, "td3 seed 0": hopper})
+    header = next(line for line in table.splitlines() if line.startswith("| run"))
+    assert header == "| run | episodes | reward | steps | alive | target bonus | footsteps | distance (m) |"
+    assert "| d4td3 seed 0 | 2 | 2.00 | 20.0 | 2.00 | 0.0 | 3.0 | 1.00 |" in table
+    assert "| td3 seed 0 | 1 | 5.00 | 7.0 |  |  |  | 2.00 |" in table

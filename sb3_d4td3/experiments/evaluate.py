@@ -40,6 +40,7 @@ def evaluate_run(
     seed: int = 0,
     load_best: bool = False,
     progress: Any = None,
+    records: list | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Play ``n_episodes`` fixed-seed episodes with one saved agent.
 
@@ -51,6 +52,8 @@ def evaluate_run(
     :param seed: episode ``i`` is reset with seed ``seed + i``
     :param load_best: load ``best_model.zip`` (the zoo's best evaluation) instead of the final model
     :param progress: a tqdm bar to advance by one per episode (None: none)
+    :param records: a list to append each episode's :class:`~sb3_d4td3.experiments.episodes.EpisodeRecord` to: its
+        reward by term, footsteps, distance, speed and targets (None: none kept)
     :return: episode rewards and episode lengths, shape (n_episodes,) each
     """
     from rl_zoo3.utils import ALGOS, create_test_env, get_saved_hyperparams
@@ -73,7 +76,7 @@ def evaluate_run(
     rewards, lengths = np.zeros(n_episodes), np.zeros(n_episodes, dtype=np.int64)
     try:
         for episode in range(n_episodes):
-            rewards[episode], lengths[episode] = play_episode(model, env, seed + episode, max_steps)
+            rewards[episode], lengths[episode] = play_episode(model, env, seed + episode, max_steps, records)
             if progress is not None:
                 progress.update(1)
     finally:
@@ -107,6 +110,54 @@ def format_table(results: dict[str, dict[str, Any]], env_id: str, n_episodes: in
     return "\n".join(lines) + "\n"
 
 
+#: the columns of :func:`format_behaviour_table`: (title, EpisodeRecord field or ``terms.<term>``, format)
+BEHAVIOUR_COLUMNS = (
+    ("alive", "terms.alive", ".2f"),
+    ("footstep duration", "terms.footstep_duration", ".2f"),
+    ("footstep velocity", "terms.footstep_velocity", ".2f"),
+    ("footstep effort", "terms.footstep_effort", ".2f"),
+    ("target bonus", "terms.target_bonus", ".1f"),
+    ("time-limit bonus", "terms.time_limit_bonus", ".2f"),
+    ("footsteps", "footsteps", ".1f"),
+    ("distance (m)", "distance", ".2f"),
+    ("toward target (m)", "distance_to_target", ".2f"),
+    ("speed (m/s)", "mean_speed", ".2f"),
+    ("target speed (m/s)", "mean_target_speed", ".2f"),
+    ("targets reached", "targets_reached", ".2f"),
+)
+
+
+def _value(record: dict[str, Any], key: str) -> float | None:
+    if key.startswith("terms."):
+        return record["terms"].get(key[len("terms.") :])
+    return record.get(key)
+
+
+def format_behaviour_table(rows: dict[str, list[dict[str, Any]]]) -> str:
+    """Markdown table of what each agent did: per row (a run or an algorithm), the mean over its episodes of the
+    reward by term, the footsteps, the distance travelled (along the path, and toward the target), the mean speed
+    against the target speed, and the targets reached. Columns no episode reports are left out.
+
+    :param rows: ``{label: [EpisodeRecord.to_dict(), ...]}``
+    :return: the table (and a line on how to read it)
+    """
+    columns = [c for c in BEHAVIOUR_COLUMNS if any(_value(r, c[1]) is not None for rs in rows.values() for r in rs)]
+    lines = [
+        "Means over the episodes: the reward by term (summed over each episode), footsteps, the pelvis's distance along "
+        "its path and toward the target direction, its mean speed against the target's, targets reached.",
+        "",
+        "| run | episodes | reward | steps | " + " | ".join(title for title, _, _ in columns) + " |",
+        "|---|---:|---:|---:|" + "---:|" * len(columns),
+    ]
+    for label, records in rows.items():
+        cells = [f"{np.mean([r['reward'] for r in records]):.2f}", f"{np.mean([r['steps'] for r in records]):.1f}"]
+        for _, key, fmt in columns:
+            values = [v for v in (_value(r, key) for r in records) if v is not None]
+            cells.append(format(float(np.mean(values)), fmt) if values else "")
+        lines.append(f"| {label} | {len(records)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def evaluate_runs(
     folder: str | Path,
     env_id: str,
@@ -129,7 +180,8 @@ def evaluate_runs(
     :param load_best: evaluate ``best_model.zip`` instead of the final model
     :param output: markdown path (default: ``<folder>/evaluation_<env>.md``); the JSON goes next to it
     :param progress: show a progress bar over all episodes
-    :return: the markdown table and ``{algo: {"runs", "rewards", "steps"}}``
+    :return: the markdown tables (Table 2, and what each run did: :func:`format_behaviour_table`) and
+        ``{algo: {"runs", "rewards", "steps", "records"}}`` (records: per run, its episodes' ``EpisodeRecord`` dicts)
     """
     check_int("n_episodes", n_episodes, 1)
     check_int("max_steps", max_steps, 1)
@@ -152,18 +204,31 @@ def evaluate_runs(
     results: dict[str, dict[str, Any]] = {}
     try:
         for algo, found in runs.items():
-            rewards, steps = [], []
+            rewards, steps, records = [], [], []
             for run in found:
                 if bar is not None:
                     bar.set_description(f"{algo} {run.name}")
-                run_rewards, run_steps = evaluate_run(algo, run, env_id, n_episodes, max_steps, seed, load_best, bar)
+                run_records: list = []
+                run_rewards, run_steps = evaluate_run(
+                    algo, run, env_id, n_episodes, max_steps, seed, load_best, bar, run_records
+                )
                 rewards.append(run_rewards)
                 steps.append(run_steps)
-            results[algo] = {"runs": [str(run) for run in found], "rewards": np.stack(rewards), "steps": np.stack(steps)}
+                records.append([record.to_dict() for record in run_records])
+            results[algo] = {
+                "runs": [str(run) for run in found],
+                "rewards": np.stack(rewards),
+                "steps": np.stack(steps),
+                "records": records,
+            }
     finally:
         if bar is not None:
             bar.close()
     table = format_table(results, env_id, n_episodes, max_steps, seed)
+    per_run = {
+        f"{algo} {Path(run).name}": rs for algo, r in results.items() for run, rs in zip(r["runs"], r["records"], strict=True)
+    }
+    table += "\n" + format_behaviour_table(per_run)
     output = Path(output) if output is not None else Path(folder) / f"evaluation_{env_folder_name(env_id)}.md"
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(table)
