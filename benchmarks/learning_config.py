@@ -38,6 +38,8 @@ class Suite:
     :param keep_checkpoint: keep the final checkpoint, so that a later, larger ``n_timesteps`` goes on from it
     :param min_updates: a finished run with fewer gradient updates counts as unfinished and is made again from the
         start (in a folder beside its checkpoints, swapped in when done: until then the old run stays)
+    :param budgets: ``{algo: (n_timesteps, ...)}``: the larger budgets an algorithm goes on to after ``n_timesteps``
+        (with ``keep_checkpoint``); each writes its ``result.json`` and keeps the one before in ``milestones``
     :param precision: D4TD3's and D4PG's ``precision`` for every run of the suite (None: the yml's); a variant's
         own ``precision`` wins. The L2M suites pin it (the ymls' ``"auto"`` depends on the machine): ``l2m`` and
         ``l2m2d`` the fp32 their runs were made in, ``l2m_long`` ``"auto"`` since its redo (each result records the
@@ -60,6 +62,11 @@ class Suite:
     keep_checkpoint: bool = False
     min_updates: int = 0
     precision: str | None = None
+    budgets: dict[str, tuple[int, ...]] = field(default_factory=dict)
+
+    def budgets_of(self, label: str) -> tuple[int, ...]:
+        """The budgets (steps) a run of ``label`` is trained to, in order: ``n_timesteps`` and then its ``budgets``."""
+        return (self.n_timesteps, *self.budgets.get(label, ()))
 
     def base_algo(self, label: str) -> str:
         """The zoo algorithm behind an ``algos`` label (the label itself unless it is a variant)."""
@@ -136,6 +143,36 @@ SUITES = {
         seeds=(0,),
         keep_checkpoint=True,
         min_updates=300_000,
+        precision="auto",
+    ),
+    # issue 36: the paper's Table 2 on the paper's task (3D, the package ymls), seed 0: D4TD3, D4PG and TD3 to 300k
+    # updates each, then D4TD3 on to the paper's 1M (milestones at 600k and 800k). Models without their buffers are
+    # kept in the tree (latest/) at every checkpoint, so a lost checkpoint goes on from there with a fresh buffer
+    "l2m3d": Suite(
+        envs=("L2MWalkAround-v0",),
+        algos=("d4td3", "td3", "d4pg"),
+        n_timesteps=671_000,  # 11k learning starts + 300k updates x 2.2 steps
+        budgets={"d4td3": (1_331_000, 1_771_000, 2_211_000)},  # 600k, 800k, 1M updates
+        checkpoint_freq=22_000,
+        test_every_updates=500,
+        final_episodes=50,
+        env_kwargs={"model": "3D", "dynamics": L2M_DYNAMICS},
+        seeds=(0,),
+        keep_checkpoint=True,
+        precision="auto",
+    ),
+    # issue 36: the planar agent that ships (agents/), made again as l2m2d's D4TD3 seed 0 (its model was not kept), in
+    # "auto" precision; its latest model stays in the tree
+    "l2m2d_agent": Suite(
+        envs=("L2MWalkAround-v0",),
+        algos=("d4td3",),
+        n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps
+        checkpoint_freq=11_000,
+        test_every_updates=500,
+        final_episodes=50,
+        env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
+        seeds=(0,),
+        keep_checkpoint=True,
         precision="auto",
     ),
     # issue 15: which of D4TD3's parts hold it near 300 on Hopper (the mujoco suite's d4td3 and d4pg: references)
@@ -236,7 +273,8 @@ def build_model(algo: str, entry: dict[str, Any], suite: Suite, seed: int, env: 
             raise ValueError(f"noise_type: only 'normal' is supported, got {noise_type!r}")
         n_act = env.action_space.shape[0]
         hp["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
-    hp["buffer_size"] = int(overrides.get("buffer_size", min(int(hp.get("buffer_size", 1_000_000)), suite.n_timesteps)))
+    cap = max(suite.budgets_of(algo))  # a run never holds more transitions than its last budget has steps
+    hp["buffer_size"] = int(overrides.get("buffer_size", min(int(hp.get("buffer_size", 1_000_000)), cap)))
     model = algo_class(env=env, seed=seed, device="cpu", verbose=0, **hp)
     return model, {key: repr(value) for key, value in hp.items()}
 

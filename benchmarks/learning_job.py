@@ -24,6 +24,8 @@ from benchmarks.learning_config import SUITES, Suite, build_model, checkpoint_di
 from sb3_d4td3.common.safe_io import atomic_save
 
 CHECKPOINT, OLD, TMP = "checkpoint", "checkpoint.old", "checkpoint.tmp"
+#: in a run's (committed) folder: the model of its latest checkpoint without the replay buffer, and its state
+LATEST = "latest"
 
 
 def latest_checkpoint(*folders: Path) -> Path | None:
@@ -34,6 +36,12 @@ def latest_checkpoint(*folders: Path) -> Path | None:
             if (folder / name / "state.json").is_file():
                 return folder / name
     return None
+
+
+def latest_model(folder: Path) -> Path | None:
+    """The run folder's buffer-less copy of its latest checkpoint (``latest/``), if complete."""
+    latest = folder / LATEST
+    return latest if (latest / "state.json").is_file() and (latest / "model.zip").is_file() else None
 
 
 def _remove_checkpoints(folder: Path) -> None:
@@ -127,6 +135,11 @@ class RunCallback(BaseCallback):
         shutil.rmtree(old, ignore_errors=True)
         if self.checkpoints.resolve() != self.folder.resolve():
             _remove_checkpoints(self.folder)  # an in-tree checkpoint of an earlier runner: superseded now
+        if self.suite.keep_checkpoint:  # the model without its buffer, in the tree: committed, it outlives the machine
+            latest = self.folder / LATEST
+            latest.mkdir(exist_ok=True)
+            atomic_save(latest / "model.zip", "zip", lambda target: self.model.save(target))
+            _write_json(latest / "state.json", self.state)  # second: a state always has its model (or a newer one)
         last = f", last eval {np.mean(self.state['evals']['results'][-1]):.1f}" if self.state["evals"]["results"] else ""
         print(
             f"[{os.getpid()}] {self.folder.relative_to(self.folder.parents[2])}: {steps} steps, "
@@ -169,6 +182,24 @@ def _keep_milestone(folder: Path, state: dict) -> None:
         state["milestones"] = [*milestones, {key: old[key] for key in MILESTONE_KEYS if key in old}]
 
 
+def experiment_2(algo: str, folder: Path, env_id: str, suite: Suite) -> dict[str, Any]:
+    """The run's saved model on Experiment 2's ``suite.final_episodes`` fixed-seed episodes (reset seeds 0, 1, ...).
+
+    :return: ``{"rewards", "steps", "max_steps", "records"}``: per episode its reward, length and
+        :class:`~sb3_d4td3.experiments.episodes.EpisodeRecord` (the reward by term, footsteps, distance, speed, targets)
+    """
+    from sb3_d4td3.experiments.evaluate import evaluate_run
+
+    records: list = []
+    rewards, lengths = evaluate_run(algo, folder, env_id, suite.final_episodes, suite.final_max_steps, 0, records=records)
+    return {
+        "rewards": rewards.tolist(),
+        "steps": lengths.tolist(),
+        "max_steps": suite.final_max_steps,
+        "records": [record.to_dict() for record in records],
+    }
+
+
 def _write_env_args(folder: Path, env_id: str, kwargs: dict) -> None:
     """``<folder>/<env>/args.yml`` with the env kwargs, as the zoo writes it: Experiment 2 (``evaluate_run``) and
     ``rl_zoo3 enjoy`` then play the env the run trained on (``model="2D"``, the dynamics)."""
@@ -181,14 +212,24 @@ def _write_env_args(folder: Path, env_id: str, kwargs: dict) -> None:
 
 
 def run_job(
-    name: str, algo: str, env_id: str, seed: int, folder: Path, checkpoints: Path | None = None, threads: int = 1
+    name: str,
+    algo: str,
+    env_id: str,
+    seed: int,
+    folder: Path,
+    checkpoints: Path | None = None,
+    threads: int = 1,
+    n_timesteps: int | None = None,
 ) -> dict:
-    """Train one (algo, env, seed) of suite ``name`` to its budget, resuming from its checkpoint.
+    """Train one (algo, env, seed) of suite ``name`` to its budget, resuming from its checkpoint; without one, from
+    the run folder's buffer-less ``latest/`` model (a checkpoint lost with its machine) with a fresh replay buffer,
+    filled for ``learning_starts`` steps before the updates go on (the state's ``fresh_buffers`` records where).
 
     :param algo: a label of the suite's ``algos`` (a zoo algorithm or a variant)
     :param folder: the run's results folder
     :param checkpoints: the run's checkpoint folder (default: :func:`~benchmarks.learning_config.checkpoint_dir`);
         a checkpoint in ``folder`` (an earlier runner's) is resumed from when this one has none
+    :param n_timesteps: the budget (default: the suite's ``n_timesteps``; one of :meth:`Suite.budgets_of`)
     :param threads: torch threads (1: one run per core; a run alone on the machine may take every core); the result's
         ``threads`` lists each count the run was made with, over its resumes
     :return: the result written to ``folder / "result.json"``
@@ -204,6 +245,7 @@ def run_job(
     from rl_zoo3.utils import ALGOS
 
     suite = SUITES[name]
+    budget = suite.n_timesteps if n_timesteps is None else n_timesteps
     base = suite.base_algo(algo)
     checkpoints = checkpoint_dir(name, algo, env_id, seed) if checkpoints is None else checkpoints
     entry = load_hyperparams(base, env_id)
@@ -213,6 +255,9 @@ def run_job(
     if suite.env_kwargs:
         _write_env_args(folder, env_id, kwargs)
     checkpoint = latest_checkpoint(checkpoints, folder)
+    fresh_buffer = checkpoint is None and suite.keep_checkpoint and latest_model(folder) is not None
+    if fresh_buffer:
+        checkpoint = latest_model(folder)
     if checkpoint is None:
         for stale in ("test_episodes.csv", "evaluations.npz"):
             (folder / stale).unlink(missing_ok=True)
@@ -224,7 +269,11 @@ def run_job(
         state["resumes"] += 1
         state["threads"] = sorted({*state.get("threads", [1]), threads})  # checkpoints from before the count: 1
         model = ALGOS[base].load(checkpoint / "model.zip", env=env, device="cpu")
-        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        if fresh_buffer:  # the buffer was lost: refill it as at the start before the updates go on
+            model.learning_starts = model.num_timesteps + int(entry.get("learning_starts", 100))
+            state["fresh_buffers"] = [*state.get("fresh_buffers", []), state["timesteps"]]
+        else:
+            model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         model.set_random_seed(seed + state["timesteps"])  # the lost episode's env state cannot be restored
         _truncate_tests(folder / "test_episodes.csv", state["timesteps"])
         _keep_milestone(folder, state)
@@ -234,7 +283,7 @@ def run_job(
     if suite.test_every_updates:
         test = TestEpisodeCallback(suite.test_every_updates, env_id=env_id, env_kwargs=kwargs, log_dir=str(folder))
         callbacks.append(test)
-    remaining = suite.n_timesteps - state["timesteps"]
+    remaining = budget - state["timesteps"]
     if remaining > 0:
         model.learn(remaining, callback=CallbackList([*callbacks, run]), reset_num_timesteps=False)
     run.clock()
@@ -242,17 +291,14 @@ def run_job(
     if suite.keep_checkpoint:  # the end, after the last rollout's updates: a later session goes on from it with a
         run.save_checkpoint(state["timesteps"])  # larger n_timesteps
     model.save(folder / f"{env_id}.zip")  # the zoo's name: rl_zoo3 enjoy -f benchmarks/results/learning/<suite>
-    result = {"suite": name, "algo": algo, "env_id": env_id, "seed": seed, "n_timesteps": suite.n_timesteps}
+    result = {"suite": name, "algo": algo, "env_id": env_id, "seed": seed, "n_timesteps": budget}
     if base != algo or suite.env_kwargs or suite.model_kwargs(algo):
         result.update(base_algo=base, env_kwargs=kwargs, model_overrides=suite.model_kwargs(algo))
     # the precision the updates ran in ("auto" resolved on this machine; SB3's TD3 and TQC: fp32)
     result.update(n_updates=int(model._n_updates), precision=getattr(model.policy, "precision", "fp32"))
     result.update({**state, "machine": machine_info()})
     if suite.final_episodes:
-        from sb3_d4td3.experiments.evaluate import evaluate_run
-
-        rewards, lengths = evaluate_run(base, folder, env_id, suite.final_episodes, suite.final_max_steps, seed=0)
-        result["final_episodes"] = {"rewards": rewards.tolist(), "steps": lengths.tolist(), "max_steps": suite.final_max_steps}
+        result["final_episodes"] = experiment_2(base, folder, env_id, suite)
     _write_json(folder / "result.json", result)
     _remove_checkpoints(folder)  # an earlier runner's, in the tree
     if not suite.keep_checkpoint:

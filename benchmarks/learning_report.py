@@ -42,6 +42,8 @@ PAPER_ORDER = "d4td3 first, ahead of d4pg and td3 (after about 1e6 updates)"
 TARGETS = {
     "l2m2d": (500.0, "D4TD3 walking at least 500 steps on average", False),
     "l2m_long": (259.0, "beat the paper's TD3, 259 steps (moonshot: the paper's D4TD3, 2070 steps)", True),
+    # issue 36: at 1M updates
+    "l2m3d": (1448.0, "at 1M updates, reach the paper's D4PG, 1448 steps (moonshot: its D4TD3, 2070 steps)", False),
 }
 #: Experiment 1's test episodes in a run folder (``TestEpisodeCallback``'s CSV)
 TESTS = "test_episodes.csv"
@@ -60,6 +62,9 @@ NOTES = {
         "below was made again from the start, same seed and configuration, in fp32 on an AMD EPYC (no native "
         "bf16). With one run each, precision and machine cannot be told apart from the run-to-run spread "
         "(the planar walker's D4TD3 seeds: 500.0 to 1076.8 steps).\n\n"
+        "> **Ended at 500k updates:** its checkpoint and model were lost with their machine after this result (the tree "
+        "kept no model then). D4TD3 on the 3D walker goes on in the `l2m3d` suite (`learning_l2m3d.md`), made again "
+        "from the start beside D4PG and TD3, with its latest model kept in the tree.\n\n"
     ),
 }
 
@@ -124,16 +129,57 @@ def milestones_table(results: list[dict]) -> str:
     return table
 
 
-def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> dict:
-    """Experiment 2's table from each run's final fixed-seed episodes; Experiment 1's curves from the CSVs.
+def behaviour_section(results: list[dict]) -> str:
+    """What each run's agent does in Experiment 2 (the reward by term, footsteps, distance, speed, targets), from the
+    episodes' records; runs made before records were kept say so (their models were not kept to play them again)."""
+    from sb3_d4td3.experiments.evaluate import format_behaviour_table
 
-    :param suite: an L2M suite (``l2m``, ``l2m2d``, ``l2m_long``): writes ``learning_<suite>.{md,json,png}``
+    recorded = {
+        f"{r['algo']} seed {r['seed']}": r["final_episodes"]["records"] for r in results if "records" in r["final_episodes"]
+    }
+    missing = [f"{r['algo']} seed {r['seed']}" for r in results if "records" not in r["final_episodes"]]
+    text = "\n## What the agents do (Experiment 2)\n\n"
+    if recorded:
+        text += format_behaviour_table(recorded)
+        text += "\nThe round-2 reward pays 0.1 per step alive; the rest is footsteps and the 500 bonus per target reached.\n"
+    if missing:
+        text += (
+            f"{chr(10) if recorded else ''}Not recorded for {', '.join(missing)}: made before Experiment 2 kept its "
+            "episodes' records, and their models "
+            "were not kept to play them again.\n"
+        )
+    return text
+
+
+def at_budget(result: dict, budget: int) -> dict | None:
+    """A run's result at ``budget`` steps: itself, or the milestone it kept there (with the run's identity), or None
+    (not there yet)."""
+    if result["n_timesteps"] == budget:
+        return result
+    kept = [m for m in result.get("milestones", []) if m["n_timesteps"] == budget]
+    if not kept:
+        return None
+    return {**result, **kept[0], "timesteps": budget, "milestones": []}
+
+
+def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> dict:
+    """Experiment 2's table from each run's final fixed-seed episodes; Experiment 1's curves from the CSVs. In a suite
+    whose algorithms go on to larger ``budgets``, the comparison is at the suite's ``n_timesteps`` (each run's result
+    or milestone there); the budgets table has every one.
+
+    :param suite: an L2M suite (``l2m``, ``l2m2d``, ``l2m_long``, ...): writes ``learning_<suite>.{md,json,png}``
     """
     from sb3_d4td3.experiments.evaluate import format_table
     from sb3_d4td3.experiments.plot import plot_learning_curves
 
     spec = SUITES[suite]
     env_id = spec.envs[0]
+    all_results = results
+    if spec.budgets:
+        results = [r for r in (at_budget(r, spec.n_timesteps) for r in results) if r is not None]
+        if not results:
+            print(f"{suite}: no run at the comparison's budget yet")
+            return {}
     env_note = "".join(f", {k}={v!r}" for k, v in spec.env_kwargs.items() if k != "max_episode_steps")
     per_algo = {}
     for algo in spec.algos:
@@ -182,13 +228,15 @@ def l2m_report(results: list[dict], pending: list[str], suite: str = "l2m") -> d
         table += f"| {r['rewards'].min():.2f} | {per_machine(algo_runs, wall_minutes)} | {cpu_cell} |\n"
     order = sorted(per_algo, key=lambda a: -per_algo[a]["rewards"].mean())
     table += f"\nOrdering by mean reward here: {' > '.join(order)}. The paper: {PAPER_ORDER}.\n"
-    if suite in TARGETS and "d4td3" in per_algo:
+    latest = [r for r in all_results if r["algo"] == "d4td3"]  # the target is on D4TD3's latest result
+    if suite in TARGETS and latest:
         goal, text, strictly = TARGETS[suite]
-        steps = float(per_algo["d4td3"]["steps"].mean())
+        steps = float(np.mean([r["final_episodes"]["steps"] for r in latest]))
         met = steps > goal if strictly else steps >= goal
-        seeds = len(per_algo["d4td3"]["runs"])
-        table += f"\nTarget: {text}. D4TD3: {steps:.1f} mean steps over {seeds} seed(s): {'met' if met else 'not met'}.\n"
-    table += milestones_table(results) + footer(pending, results)
+        updates = ", ".join(sorted({str(r["n_updates"]) for r in latest}))
+        table += f"\nTarget: {text}. D4TD3 at {updates} updates: {steps:.1f} mean steps over {len(latest)} seed(s): "
+        table += f"{'met' if met else 'not met'}.\n"
+    table += behaviour_section(results) + milestones_table(all_results) + footer(pending, all_results)
     with tempfile.TemporaryDirectory() as staged:  # the finished runs only (a run in progress would cut the band)
         for r in results:
             run = run_dir(suite, r["algo"], env_id, r["seed"])
@@ -265,6 +313,8 @@ REPORTS = {
     "l2m": l2m_report,
     "l2m2d": lambda results, pending: l2m_report(results, pending, "l2m2d"),
     "l2m_long": lambda results, pending: l2m_report(results, pending, "l2m_long"),
+    "l2m3d": lambda results, pending: l2m_report(results, pending, "l2m3d"),
+    "l2m2d_agent": lambda results, pending: l2m_report(results, pending, "l2m2d_agent"),
     "ablation": ablation_report,
     "mujoco_bf16": bf16_report,
     "l2m2d_bf16": l2m2d_bf16_report,

@@ -37,7 +37,7 @@ from pathlib import Path
 
 from benchmarks.common import machine_info
 from benchmarks.learning_config import OUT, ROOT, SEEDS, SUITES, checkpoint_dir, jobs, run_dir
-from benchmarks.learning_job import latest_checkpoint, run_job
+from benchmarks.learning_job import latest_checkpoint, latest_model, run_job
 
 
 def _claim(folder: Path) -> bool:
@@ -60,14 +60,15 @@ def _claim(folder: Path) -> bool:
     return False
 
 
-def finished(name: str, folder: Path) -> bool:
-    """Whether the run has a ``result.json`` at the suite's budget (a smaller one: a budget raised since) and with
-    the suite's ``min_updates``."""
+def finished(name: str, folder: Path, n_timesteps: int | None = None) -> bool:
+    """Whether the run has a ``result.json`` at the budget ``n_timesteps`` (default: the suite's; a smaller one: a
+    budget raised since) and with the suite's ``min_updates``."""
     path = folder / "result.json"
     if not path.is_file():
         return False
     result, suite = json.loads(path.read_text()), SUITES[name]
-    return result.get("n_timesteps", 0) >= suite.n_timesteps and result.get("n_updates", 0) >= suite.min_updates
+    budget = suite.n_timesteps if n_timesteps is None else n_timesteps
+    return result.get("n_timesteps", 0) >= budget and result.get("n_updates", 0) >= suite.min_updates
 
 
 def redo_folder(name: str, algo: str, env_id: str, seed: int, folder: Path) -> Path | None:
@@ -77,7 +78,7 @@ def redo_folder(name: str, algo: str, env_id: str, seed: int, folder: Path) -> P
     redo = checkpoints / "redo"
     if redo.is_dir():  # a redo under way: resume it there
         return redo
-    if (folder / "result.json").is_file() and latest_checkpoint(checkpoints) is None:
+    if (folder / "result.json").is_file() and latest_checkpoint(checkpoints) is None and latest_model(folder) is None:
         return redo
     return None
 
@@ -95,14 +96,15 @@ def worker(suites: list[str], seeds: list[int], threads: int = 1) -> None:
     """Run every unfinished, unclaimed job in order, with ``threads`` torch threads; a failed job writes
     ``error.txt`` and is not retried."""
     for name, algo, env_id, seed in jobs(suites, seeds):
-        folder = run_dir(name, algo, env_id, seed)
-        if finished(name, folder) or (folder / "error.txt").is_file() or not _claim(folder):
+        folder, budgets = run_dir(name, algo, env_id, seed), SUITES[name].budgets_of(algo)
+        if finished(name, folder, budgets[-1]) or (folder / "error.txt").is_file() or not _claim(folder):
             continue
         try:
             redo = redo_folder(name, algo, env_id, seed, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: {'redo' if redo else 'start'}", flush=True)
-            if redo is None or not finished(name, redo):  # a redo done but not swapped in: only the swap is left
-                run_job(name, algo, env_id, seed, folder if redo is None else redo, threads=threads)
+            for budget in budgets:  # each budget's result is kept in the next one's milestones
+                if not finished(name, folder if redo is None else redo, budget):  # a redo done: only the swap is left
+                    run_job(name, algo, env_id, seed, folder if redo is None else redo, threads=threads, n_timesteps=budget)
             if redo is not None:
                 _swap_in(redo, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: done", flush=True)

@@ -98,7 +98,7 @@ def test_the_new_l2m_suites_write_the_schema_of_learning_l2m(folders, suite):
     assert (suite == "l2m2d") == ("model='2D'" in table) and f"`learning_{suite}.png`" in table
     # 600 mean steps: over l2m2d's 500 and l2m_long's 259
     verdict = {"l2m2d": "at least 500 steps", "l2m_long": "beat the paper's TD3, 259 steps"}[suite]
-    assert verdict in table and "D4TD3: 600.0 mean steps over 1 seed(s): met." in table
+    assert verdict in table and "D4TD3 at 100000 updates: 600.0 mean steps over 1 seed(s): met." in table
     # the runs' own machine and versions, not the writer's (a report regenerated later must not restate them)
     runs_line = "Runs made on: x, 2 cores; torch 1.0; stable_baselines3 ?; mujoco 0.9; sb3-d4td3 ?; 2026-01-02 03:04:05 UTC"
     assert runs_line in table and "\nReport written on: " in table and "\nMachine: " not in table
@@ -244,4 +244,18 @@ def test_the_target_line_beats_or_reaches_the_issues_steps(folders, suite, steps
     _finish(suite, "d4td3", "L2MWalkAround-v0", 0, final_episodes=episodes, **fields)
     learning_report.main()
     table = (folders[1] / f"learning_{suite}.md").read_text()
-    assert f"D4TD3: {steps:.1f} mean steps over 1 seed(s): {verdict}.\n" in table
+    assert f"D4TD3 at 100000 updates: {steps:.1f} mean steps over 1 seed(s): {verdict}.\n" in table
+
+
+def test_a_suite_with_budgets_compares_each_run_at_the_comparison_budget():
+    """l2m3d: D4TD3 goes on past 300k updates, D4PG and TD3 stop there; the comparison takes D4TD3's milestone."""
+    from benchmarks.learning_report import at_budget
+
+    milestone = {"n_timesteps": 671_000, "n_updates": 300_000, "final_episodes": {"steps": [300]}, "cpu_s": 1.0}
+    d4td3 = {"algo": "d4td3", "seed": 0, "n_timesteps": 1_331_000, "n_updates": 600_000, "timesteps": 1_331_000}
+    d4td3.update(final_episodes={"steps": [600]}, milestones=[milestone], cpu_s=2.0)
+    compared = at_budget(d4td3, 671_000)
+    assert (compared["algo"], compared["n_updates"], compared["final_episodes"]["steps"]) == ("d4td3", 300_000, [300])
+    assert compared["timesteps"] == 671_000 and compared["cpu_s"] == 1.0  # its test curve and cost end there
+    assert at_budget(d4td3, 1_331_000) is d4td3
+    assert at_budget({**d4td3, "milestones": []}, 671_000) is None  # not at the budget (yet)

@@ -234,3 +234,40 @@ def test_the_ablation_variants_and_bf16_pass_their_kwargs():
     assert SUITES["l2m"].env_kwargs == {"dynamics": "mujoco"}
     assert SUITES["l2m2d"].env_kwargs["dynamics"] == SUITES["l2m_long"].env_kwargs["dynamics"] == "osim"
     assert SUITES["l2m2d_bf16"].env_kwargs == SUITES["l2m2d"].env_kwargs
+
+
+def test_budgets_run_in_order_and_a_lost_checkpoint_goes_on_from_the_tree_with_a_fresh_buffer(tmp_path, monkeypatch):
+    """A suite with ``budgets`` (l2m3d: D4TD3 on past the comparison's budget): the worker writes each budget's result,
+    the later one keeping the earlier in its milestones; the run's folder holds the latest model without its buffer,
+    and when the checkpoint is lost the run goes on from that model, refilling a fresh buffer for learning_starts
+    steps before its updates go on (the oracle: the update count)."""
+    import torch as th
+    from stable_baselines3 import TD3
+
+    suite = replace(SUITE, keep_checkpoint=True, budgets={"td3": (1750,)}, eval_freq=0)
+    monkeypatch.setitem(learning_job.SUITES, "tiny", suite)
+    monkeypatch.setitem(learning_runs.SUITES, "tiny", suite)
+    monkeypatch.setenv(learning_config.CHECKPOINTS_VAR, str(tmp_path / "cache"))
+    monkeypatch.setattr(learning_runs, "run_dir", lambda *job: tmp_path / "runs" / "_".join(map(str, job)))
+    folder, cache = tmp_path / "runs" / "tiny_td3_Pendulum-v1_0", checkpoint_dir("tiny", "td3", "Pendulum-v1", 0)
+    assert suite.budgets_of("td3") == (1500, 1750)
+    learning_runs.worker(["tiny"], [0])
+    result = json.loads((folder / "result.json").read_text())
+    assert (result["n_timesteps"], result["n_updates"]) == (1750, 750) and learning_runs.finished("tiny", folder, 1750)
+    assert [(m["n_timesteps"], m["n_updates"]) for m in result["milestones"]] == [(1500, 500)]
+    latest = json.loads((folder / "latest" / "state.json").read_text())
+    assert latest["timesteps"] == 1750 and (folder / "latest" / "model.zip").stat().st_size > 0
+    saved = TD3.load(folder / "latest" / "model.zip", device="cpu")
+    assert saved.num_timesteps == 1750 and not (folder / "latest" / "replay_buffer.pkl").exists()
+    # the machine is lost: no checkpoint, only the tree; a larger budget goes on from the latest model
+    shutil.rmtree(cache)
+    more = replace(suite, budgets={"td3": (1750, 3000)})
+    monkeypatch.setitem(learning_job.SUITES, "tiny", more)
+    monkeypatch.setitem(learning_runs.SUITES, "tiny", more)
+    before = th.get_num_threads()
+    learning_runs.worker(["tiny"], [0])
+    th.set_num_threads(before)
+    resumed = json.loads((folder / "result.json").read_text())
+    # 1250 steps more: the first 1000 (learning_starts) refill the buffer, the last 250 update (one per step)
+    assert resumed["fresh_buffers"] == [1750] and resumed["n_updates"] == 750 + 250 and resumed["timesteps"] == 3000
+    assert [m["n_timesteps"] for m in resumed["milestones"]] == [1500, 1750]
