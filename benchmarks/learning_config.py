@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import inspect
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -161,20 +161,6 @@ SUITES = {
         keep_checkpoint=True,
         precision="auto",
     ),
-    # issue 36: the planar agent that ships (agents/), made again as l2m2d's D4TD3 seed 0 (its model was not kept), in
-    # "auto" precision; its latest model stays in the tree
-    "l2m2d_agent": Suite(
-        envs=("L2MWalkAround-v0",),
-        algos=("d4td3",),
-        n_timesteps=231_000,  # 11k learning starts + 100k updates / 10 x 22 steps
-        checkpoint_freq=11_000,
-        test_every_updates=500,
-        final_episodes=50,
-        env_kwargs={"model": "2D", "dynamics": L2M_DYNAMICS},
-        seeds=(0,),
-        keep_checkpoint=True,
-        precision="auto",
-    ),
     # issue 15: which of D4TD3's parts hold it near 300 on Hopper (the mujoco suite's d4td3 and d4pg: references)
     "ablation": Suite(
         envs=("Hopper-v5",),
@@ -210,6 +196,11 @@ SUITES = {
         variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
     ),
 }
+# issue 36: the planar agent that ships (agents/), made again as l2m2d's D4TD3 seed 0 (its model was not kept), in
+# "auto" precision; its latest model stays in the tree
+SUITES["l2m2d_agent"] = replace(
+    SUITES["l2m2d"], algos=("d4td3",), seeds=(0,), keep_checkpoint=True, min_updates=0, precision="auto"
+)
 SEEDS = (0, 1, 2)
 
 

@@ -142,6 +142,79 @@ def matmul_gflops(device: str, dtype: th.dtype, size: tuple[int, int, int] = (25
     return 2 * m * k * n / seconds / 1e9
 
 
+#: where a gradient step's time goes: (part, aten op name fragments); parts annotated in the step come first
+MATMUL_OPS = ("aten::mm", "aten::bmm", "aten::baddbmm", "aten::addmm", "aten::matmul", "aten::linear")
+CAST_OPS = ("aten::to", "aten::_to_copy", "aten::copy_")
+#: the model whose step :func:`step_breakdown` splits in the results
+BREAKDOWN = "D4TD3 (paper) bf16"
+PARTS = ("matmuls", "quantile loss", "Adam", "soft update", "buffer", "casts", "other ops", "Python and autograd")
+
+
+def step_breakdown(model, steps: int) -> dict[str, float]:
+    """Where ``steps`` gradient steps of ``model`` spend their time, in ms per step (torch's profiler; self times of
+    the ops, each counted once): the matmuls (forward and backward), the quantile loss (its kernel, forward and
+    backward), Adam, the target networks' soft update, the buffer (sampling and priority updates), casts, other ops,
+    and what no op accounts for (Python, the autograd engine: the step's wall time less the ops').
+    """
+    from unittest import mock
+
+    from torch.autograd.profiler import record_function
+    from torch.profiler import ProfilerActivity, profile
+
+    from sb3_d4td3.common import precision
+    from sb3_d4td3.d4td3 import d4td3 as algorithm
+
+    def labelled(label: str, fn):
+        def run(*args, **kwargs):
+            with record_function(f"part: {label}"):
+                return fn(*args, **kwargs)
+
+        return run
+
+    buffer = model.replay_buffer
+    patches = [
+        mock.patch.object(algorithm, "quantile_huber_loss", labelled("quantile loss", algorithm.quantile_huber_loss)),
+        mock.patch.object(algorithm, "soft_update", labelled("soft update", algorithm.soft_update)),
+        mock.patch.object(precision, "adam_step", labelled("Adam", precision.adam_step)),
+        mock.patch.object(buffer, "sample", labelled("buffer", buffer.sample)),
+    ]
+    if hasattr(buffer, "update_priorities"):
+        patches.append(mock.patch.object(buffer, "update_priorities", labelled("buffer", buffer.update_priorities)))
+    for patch in patches:
+        patch.start()
+    try:
+        model.train(gradient_steps=steps, batch_size=BATCH)  # warm
+        start = time.perf_counter()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            model.train(gradient_steps=steps, batch_size=BATCH)
+        wall = time.perf_counter() - start
+    finally:
+        for patch in patches:
+            patch.stop()
+
+    def part_of(event) -> str | None:  # an annotated part (or the quantile loss's backward node)
+        if event.name.startswith("part: "):
+            return event.name[len("part: ") :]
+        return "quantile loss" if "quantile" in event.name.lower() else None
+
+    totals = dict.fromkeys(PARTS, 0.0)
+    for event in prof.events():
+        parent = event.cpu_parent
+        while parent is not None and part_of(parent) is None:
+            parent = parent.cpu_parent
+        if parent is not None:
+            continue  # inside a part: counted in the part's whole time
+        part = part_of(event)
+        if part is not None:  # the part's whole time (its kernels are C called from Python: no op of their own)
+            totals[part] += event.cpu_time_total / 1e3
+        else:
+            name = event.name
+            part = "matmuls" if name in MATMUL_OPS else "casts" if name in CAST_OPS else "other ops"
+            totals[part] += event.self_cpu_time_total / 1e3  # ms
+    totals["Python and autograd"] = max(0.0, 1e3 * wall - sum(totals.values()))
+    return {part: ms / steps for part, ms in totals.items()}
+
+
 def round_ratios(times: dict[str, list[float]], num: str, den: str) -> list[float]:
     """Each round's ratio of model ``num``'s time to model ``den``'s (timed seconds apart in that round)."""
     return [a / b for a, b in zip(times[num], times[den], strict=True)]
@@ -171,7 +244,7 @@ def main() -> None:
     archs = [[int(n) for n in arch.split(",")] for arch in args.archs.split(";")]
     threads = [int(n) for n in args.threads.split(",")] if args.device == "cpu" else [th.get_num_threads()]
     load_before = os.getloadavg()[0]
-    results, rows, rate_rows, spreads = [], [], [], []
+    results, rows, rate_rows, spreads, parts_rows = [], [], [], [], []
     for net_arch in archs:
         th.set_num_threads(1)
         models = make_models(net_arch, args.device)
@@ -206,13 +279,22 @@ def main() -> None:
                 # and its lowest and highest round: how far this machine's speed moved the ratio during the run
                 "ratio_range_over_rounds": {key: [min(by_round), max(by_round)] for key, by_round in ratios_by_round.items()},
             }
-            results.append(entry)
+            entry["bf16_share_of_bare_matmul"] = entry["gflops"]["D4TD3 bf16"] / peers["bfloat16"]
             arch = "[" + ", ".join(map(str, net_arch)) + "]"
+            if args.device == "cpu":
+                parts = step_breakdown(models[BREAKDOWN], args.steps)
+                entry["breakdown_ms"] = {BREAKDOWN: parts}
+                cells = " | ".join(f"{parts[part]:.2f}" for part in PARTS)
+                parts_rows.append(f"| {arch} | {n_threads} | {cells} | {sum(parts.values()):.1f} |")
+            results.append(entry)
             times_cells = " | ".join(f"{ms[name]:.1f}" for name in MODEL_NAMES)
             ratios = " | ".join(f"{entry[key]:.2f}" for key in RATIOS)
             rows.append(f"| {arch} | {n_threads} | {times_cells} | {ratios} |")
             low, high = entry["ratio_range_over_rounds"]["ratio_d4td3_bf16_td3"]
-            spreads.append(f"{arch}, {n_threads} thread(s): {low:.2f} to {high:.2f}")
+            share = entry["bf16_share_of_bare_matmul"]
+            spreads.append(
+                f"{arch}, {n_threads} thread(s): {low:.2f} to {high:.2f} (step at {share:.0%} of the bare bf16 matmul)"
+            )
             rates = " | ".join(f"{entry['gflops'][name]:.0f}" for name in MODEL_NAMES)
             rate_rows.append(f"| {arch} | {n_threads} | {rates} | {peers['float32']:.0f} | {peers['bfloat16']:.0f} |")
             print(rows[-1], rate_rows[-1], sep="\n", flush=True)
@@ -240,6 +322,15 @@ def main() -> None:
         f"| net_arch | threads | {' | '.join(names)} | matmul fp32 | matmul bf16 |\n"
         f"|---|---|{'---|' * (len(names) + 2)}\n" + "\n".join(rate_rows)
     )
+    if parts_rows:
+        rates_table += (
+            f"\n\n## Where a step goes: {BREAKDOWN}, ms per gradient step (torch's profiler)\n\n"
+            "Matmuls forward and backward, the quantile loss (forward and backward), Adam, the soft update, the buffer "
+            "(sampling, priorities), casts, other ops; Python and autograd: the step's wall time less its ops'. The "
+            "profiler's own overhead makes the total larger than the timed step.\n\n"
+            f"| net_arch | threads | {' | '.join(PARTS)} | total |\n|---|---|{'---|' * (len(PARTS) + 1)}\n"
+            + "\n".join(parts_rows)
+        )
     settings = {"batch_size": BATCH, "steps_per_call": args.steps, "rounds": args.rounds}
     settings.update(device=args.device, clock=args.clock, load_average_1min_before_after=load, note=args.note)
     name = args.name or ("update_speed" if args.device == "cpu" else f"update_speed_{th.device(args.device).type}")
