@@ -14,8 +14,11 @@ PARALLEL := -n auto --dist loadfile
 MUJOCO_OLDEST := $(shell sed -n 's/^ *mujoco>=\([0-9.]*\),.*/\1/p' setup.cfg)
 LATEST_VENV := .venv-latest
 LOCK_VENV := .venv-lock
+# the original environment (osim-rl 3.0.11's L2M2019Env on OpenSim 4.6), for benchmarks only: never a dependency
+ORIGINAL_VENV := .venv-original
+OSIM_RL := osim-rl-3.0.11
 
-.PHONY: install train test test-fast test-isa docs test-sb3 test-mujoco-oldest test-latest lint lock clean
+.PHONY: install train test test-fast test-isa original docs test-sb3 test-mujoco-oldest test-latest lint lock clean
 
 # A new lock (or new metadata) rebuilds the environment from nothing: no package survives from an older set.
 $(VENV)/.installed: $(LOCK) setup.cfg setup.py pyproject.toml
@@ -97,6 +100,27 @@ lock:
 		--no-emit-find-links -c requirements/torch-cpu.txt -o $(LOCK) setup.cfg requirements/tools.in
 	sed -i 's/^torch==2\.13\.0+cpu$$/torch==2.13.0/' $(LOCK)
 	rm -rf $(LOCK_VENV)
+
+# The original env beside ours, for `benchmarks/env_speed.py` only: OpenSim 4.6 from PyPI in its own environment,
+# osim-rl from its sdist with its two known patches (prescribeControlForActuator takes the muscle's name on OpenSim
+# 4.6; its reflex controller compares strings with `is`).
+$(ORIGINAL_VENV)/.installed:
+	rm -rf $(ORIGINAL_VENV)
+	python3 -m venv $(ORIGINAL_VENV)
+	$(ORIGINAL_VENV)/bin/python -m pip install opensim==4.6 "scipy<1.14" gym
+	mkdir -p $(ORIGINAL_VENV)/src
+	$(ORIGINAL_VENV)/bin/python -m pip download --no-deps --no-binary :all: -d $(ORIGINAL_VENV)/src osim-rl==3.0.11
+	tar xzf $(ORIGINAL_VENV)/src/$(OSIM_RL).tar.gz -C $(ORIGINAL_VENV)/src
+	sed -i 's/prescribeControlForActuator(j, func)/prescribeControlForActuator(self.muscleSet.get(j).getName(), func)/' \
+		$(ORIGINAL_VENV)/src/$(OSIM_RL)/osim/env/osim.py
+	sed -i "s/mode is '\([23]D\)'/mode == '\1'/" $(ORIGINAL_VENV)/src/$(OSIM_RL)/osim/control/osim_loco_reflex_song2019.py
+	grep -q 'getName(), func)' $(ORIGINAL_VENV)/src/$(OSIM_RL)/osim/env/osim.py  # the patches took
+	! grep -q "mode is '" $(ORIGINAL_VENV)/src/$(OSIM_RL)/osim/control/osim_loco_reflex_song2019.py
+	$(ORIGINAL_VENV)/bin/python -m pip install --no-deps $(ORIGINAL_VENV)/src/$(OSIM_RL)
+	$(ORIGINAL_VENV)/bin/python -c "from osim.env import L2M2019Env; L2M2019Env(visualize=False).reset()"
+	touch $@
+
+original: $(ORIGINAL_VENV)/.installed
 
 clean:
 	rm -rf $(VENV) $(LATEST_VENV) $(LOCK_VENV) build *.egg-info docs/_build

@@ -414,3 +414,16 @@ def test_rgb_array_rendering():
     env.close()
     with pytest.warns(UserWarning, match="render_mode"):
         assert L2MWalkAroundEnv().render() is None
+
+
+def test_env_speed_gives_no_ratio_without_the_original(tmp_path, monkeypatch):
+    """``benchmarks/env_speed.py`` measures the original in the same run or not at all: without it, no ratio."""
+    from benchmarks import env_speed
+
+    monkeypatch.setattr(env_speed, "ORIGINAL_PYTHON", tmp_path / "missing" / "python")
+    monkeypatch.setattr(env_speed, "OSIM_RL_SOURCE", tmp_path / "missing")
+    sbs = env_speed.side_by_side(1, quick=True)
+    assert sbs["random_3d"]["ours_steps_per_cpu_s"] > 0 and "ratio" not in sbs["random_3d"]
+    assert "not installed" in sbs["reflex_2d"]["skipped"]
+    table = env_speed.side_by_side_table(sbs)
+    assert "no ratio is given" in table and "x** |" not in table
