@@ -159,7 +159,7 @@ SUITES = {
         env_kwargs={"model": "3D", "dynamics": L2M_DYNAMICS},
         seeds=(0,),
         keep_checkpoint=True,
-        precision="auto",
+        precision=None,  # the ymls': D4TD3 "auto" (bf16 where native), D4PG fp32 (its bf16 parity is open)
     ),
     # issue 15: which of D4TD3's parts hold it near 300 on Hopper (the mujoco suite's d4td3 and d4pg: references)
     "ablation": Suite(

@@ -99,8 +99,9 @@ def _evaluate(model, n_episodes=10):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("algo", "precision"), [(D4TD3, "fp32"), (D4PG, "fp32"), (D4TD3, "bf16")])
+@pytest.mark.parametrize(("algo", "precision"), [(D4TD3, "fp32"), (D4PG, "fp32"), (D4TD3, "bf16"), (D4PG, "bf16")])
 def test_learns_pendulum(algo, precision):
+    """Seed 0 of each; ``benchmarks/results/bf16_parity.md`` has 3 seeds of each in both precisions on every path."""
     model = algo("MlpPolicy", "Pendulum-v1", seed=0, precision=precision, **PENDULUM)
     model.learn(PENDULUM_STEPS)
     assert _evaluate(model) >= -400

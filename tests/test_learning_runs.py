@@ -192,6 +192,10 @@ def test_the_planar_suite_builds_the_papers_configuration_on_the_2d_walker():
         model, _ = build_model("d4td3", entry, SUITES["l2m_long"], 0, env)  # "auto": bf16 only where native
         native = "bf16" if native_bf16("cpu") else "fp32"
         assert model.precision == "auto" and model.policy.precision == native
+        # l2m3d takes each yml's: D4TD3 "auto", D4PG fp32 (its bf16 parity is not established at its defaults)
+        d4pg, _ = build_model("d4pg", load_hyperparams("d4pg", "L2MWalkAround-v0"), SUITES["l2m3d"], 0, env)
+        assert d4pg.precision == d4pg.policy.precision == "fp32"
+        assert build_model("d4td3", entry, SUITES["l2m3d"], 0, env)[0].precision == "auto"
     finally:
         env.close()
     long = SUITES["l2m_long"]

@@ -25,10 +25,10 @@ L2MWalkAround-v0:
   replay_buffer_kwargs: "dict(alpha=0.6, beta0=0.4)"
   buffer_size: 1000000
   batch_size: 256
-  # bf16 passes (float32 masters, Adam state, targets and loss) where the CPU has AMX or AVX512-BF16 (or the GPU
-  # bf16): half the CPU time per update of fp32, at parity with it (benchmarks/results/learning_l2m2d_bf16.md);
-  # fp32 elsewhere, where emulated bf16 runs 10-20x slower. -params precision:"'fp32'" (or 'bf16') pins one
-  precision: 'auto'
+  # fp32, not D4TD3's 'auto': D4PG's bf16 parity is not established at these defaults (5-step returns, 101
+  # quantiles: on Pendulum bf16 missed in 8000 steps on more seeds than fp32, though it learned in twice the steps;
+  # benchmarks/results/bf16_parity.md). -params precision:"'auto'" (or 'bf16') for bf16 where it is native
+  precision: 'fp32'
   learning_rate: !!float 1e-4
   gamma: 0.99
   tau: 0.005
