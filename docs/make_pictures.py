@@ -11,7 +11,9 @@ backend (``MUJOCO_GL=egl`` or ``osmesa`` headless) and Pillow.
 
 ``--policy MODEL.zip`` also writes ``docs/images/learned_walk.gif``: that agent's deterministic episode from reset
 seed ``--policy-seed`` on the same planar walker (the learning comparison's Experiment 2 plays seeds 0-49), from
-the env itself, not from a recording.
+the env itself, not from a recording. ``--video MP4`` writes it from a video instead, as ``python -m
+rl_zoo3.record_video`` records a shipped agent (``agents/``, the README's command): every frame that ``--fps`` and
+``--speed`` keep, at ``--size``; then only ``learned_walk.gif`` is written.
 """
 
 from __future__ import annotations
@@ -91,7 +93,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--policy", type=Path, default=None, help="a saved agent: also write learned_walk.gif")
     p.add_argument("--algo", default="d4td3", help="its RL Zoo algorithm name")
     p.add_argument("--policy-seed", type=int, default=2, help="reset seed of its episode")
+    p.add_argument("--video", type=Path, default=None, help="an rl_zoo3.record_video mp4: only learned_walk.gif")
     args = p.parse_args(argv)
+    if args.video is not None:
+        import imageio.v3 as iio
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        every = max(1, round(args.speed * iio.immeta(args.video)["fps"] / args.fps))  # video frames per GIF frame
+        images = [Image.fromarray(f).resize(tuple(args.size)) for f in iio.imiter(args.video)][::every]
+        save_gif(images, args.out / "learned_walk.gif", args.fps)
+        print(f"wrote {args.out / 'learned_walk.gif'} ({(args.out / 'learned_walk.gif').stat().st_size / 1024:.0f} KB)")
+        return
     ref = dict(np.load(args.reference))
     args.out.mkdir(parents=True, exist_ok=True)
     still = next(frames(ref, 800, 600, [args.still_step], contact_forces=True))
