@@ -145,8 +145,7 @@ def behaviour_section(results: list[dict]) -> str:
     if missing:
         text += (
             f"{chr(10) if recorded else ''}Not recorded for {', '.join(missing)}: made before Experiment 2 kept its "
-            "episodes' records, and their models "
-            "were not kept to play them again.\n"
+            "episodes' records (where a run's agent is shipped, `agents/<algo>/<env>_<id>/experiment2.json` has them).\n"
         )
     return text
 
