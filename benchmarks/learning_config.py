@@ -145,22 +145,6 @@ SUITES = {
         min_updates=300_000,
         precision="auto",
     ),
-    # issue 36: the paper's Table 2 on the paper's task (3D, the package ymls), seed 0: D4TD3, D4PG and TD3 to 300k
-    # updates each, then D4TD3 on to the paper's 1M (milestones at 600k and 800k). Models without their buffers are
-    # kept in the tree (latest/) at every checkpoint, so a lost checkpoint goes on from there with a fresh buffer
-    "l2m3d": Suite(
-        envs=("L2MWalkAround-v0",),
-        algos=("d4td3", "td3", "d4pg"),
-        n_timesteps=671_000,  # 11k learning starts + 300k updates x 2.2 steps
-        budgets={"d4td3": (1_331_000, 1_771_000, 2_211_000)},  # 600k, 800k, 1M updates
-        checkpoint_freq=22_000,
-        test_every_updates=500,
-        final_episodes=50,
-        env_kwargs={"model": "3D", "dynamics": L2M_DYNAMICS},
-        seeds=(0,),
-        keep_checkpoint=True,
-        precision=None,  # the ymls': D4TD3 "auto" (bf16 where native), D4PG fp32 (its bf16 parity is open)
-    ),
     # issue 15: which of D4TD3's parts hold it near 300 on Hopper (the mujoco suite's d4td3 and d4pg: references)
     "ablation": Suite(
         envs=("Hopper-v5",),
@@ -196,6 +180,18 @@ SUITES = {
         variants={"d4td3-bf16": ("d4td3", {"precision": "bf16"})},
     ),
 }
+# issue 36: the paper's Table 2 on the paper's task (3D, the package ymls), seed 0: D4TD3, D4PG and TD3 to 300k updates
+# each (11k learning starts + 300k updates x 2.2 steps), then D4TD3 on to the paper's 1M (milestones at 600k and 800k).
+# Models without their buffers are kept in the tree (latest/) at every checkpoint, so a lost checkpoint goes on from
+# there with a fresh buffer. Precision: the ymls' (D4TD3 "auto", bf16 where native; D4PG fp32, its bf16 parity open)
+SUITES["l2m3d"] = replace(
+    SUITES["l2m_long"],
+    algos=("d4td3", "td3", "d4pg"),
+    n_timesteps=671_000,
+    budgets={"d4td3": (1_331_000, 1_771_000, 2_211_000)},
+    min_updates=0,
+    precision=None,
+)
 # issue 36: the planar agent that ships (agents/), made again as l2m2d's D4TD3 seed 0 (its model was not kept), in
 # "auto" precision; its latest model stays in the tree
 SUITES["l2m2d_agent"] = replace(
