@@ -16,6 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
 AGENTS = sorted((ROOT / "agents").glob("*/*_*/experiment2.json"))
 #: the episodes played again per agent (the first of its committed 50)
 REPLAYED = 3
+#: how close a replayed reward must be: exact on the CPU that recorded it; another CPU's float32 kernels may round an
+#: action differently in the last bit, which a walker amplifies (the three replayed episodes are short: 76 to 264 steps)
+RTOL = 1e-4
 
 
 def test_agents_are_shipped():
@@ -39,13 +42,13 @@ def test_shipped_agent_plays_its_committed_episodes_again(recording):
     records: list = []
     rewards, steps = evaluate_run(algo, run, env_id, REPLAYED, committed["max_steps"], 0, records=records)
     assert steps.tolist() == committed["steps"][:REPLAYED]
-    np.testing.assert_allclose(rewards, committed["rewards"][:REPLAYED], rtol=1e-6)
+    np.testing.assert_allclose(rewards, committed["rewards"][:REPLAYED], rtol=RTOL)
     for got, expected in zip(records, committed["records"][:REPLAYED], strict=True):
         got = got.to_dict()
         assert got["footsteps"] == expected["footsteps"] and got["targets_reached"] == expected["targets_reached"]
         for term, value in expected["terms"].items():
-            assert got["terms"][term] == pytest.approx(value, rel=1e-5, abs=1e-6), term
-        assert got["distance"] == pytest.approx(expected["distance"], rel=1e-5)
+            assert got["terms"][term] == pytest.approx(value, rel=RTOL, abs=1e-6), term
+        assert got["distance"] == pytest.approx(expected["distance"], rel=RTOL)
 
 
 @pytest.mark.parametrize("recording", AGENTS, ids=lambda p: p.parent.name)
