@@ -1,0 +1,4 @@
+env_kwargs:
+  dynamics: osim
+  max_episode_steps: 1000
+  model: 3D
