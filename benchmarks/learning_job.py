@@ -255,9 +255,10 @@ def run_job(
     if suite.env_kwargs:
         _write_env_args(folder, env_id, kwargs)
     checkpoint = latest_checkpoint(checkpoints, folder)
-    fresh_buffer = checkpoint is None and suite.keep_checkpoint and latest_model(folder) is not None
+    kept = latest_model(folder) if checkpoint is None and suite.keep_checkpoint else None
+    fresh_buffer = kept is not None
     if fresh_buffer:
-        checkpoint = latest_model(folder)
+        checkpoint = kept
     if checkpoint is None:
         for stale in ("test_episodes.csv", "evaluations.npz"):
             (folder / stale).unlink(missing_ok=True)

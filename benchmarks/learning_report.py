@@ -131,7 +131,7 @@ def milestones_table(results: list[dict]) -> str:
 
 def behaviour_section(results: list[dict]) -> str:
     """What each run's agent does in Experiment 2 (the reward by term, footsteps, distance, speed, targets), from the
-    episodes' records; runs made before records were kept say so (their models were not kept to play them again)."""
+    episodes' records; runs made before records were kept say so."""
     from sb3_d4td3.experiments.evaluate import format_behaviour_table
 
     recorded = {

@@ -102,9 +102,10 @@ def worker(suites: list[str], seeds: list[int], threads: int = 1) -> None:
         try:
             redo = redo_folder(name, algo, env_id, seed, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: {'redo' if redo else 'start'}", flush=True)
+            target = folder if redo is None else redo
             for budget in budgets:  # each budget's result is kept in the next one's milestones
-                if not finished(name, folder if redo is None else redo, budget):  # a redo done: only the swap is left
-                    run_job(name, algo, env_id, seed, folder if redo is None else redo, threads=threads, n_timesteps=budget)
+                if not finished(name, target, budget):  # a redo done: only the swap is left
+                    run_job(name, algo, env_id, seed, target, threads=threads, n_timesteps=budget)
             if redo is not None:
                 _swap_in(redo, folder)
             print(f"[{os.getpid()}] {name} {algo} {env_id} seed {seed}: done", flush=True)

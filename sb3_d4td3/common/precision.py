@@ -55,19 +55,22 @@ CPU_BF16_PATHS = ("amx", "avx512_bf16", "emulated")
 AUTO_BF16_PATHS = ("amx", "avx512_bf16")
 #: oneDNN's instruction sets in order, as ``ONEDNN_MAX_CPU_ISA`` names them (aliases share a rank)
 ONEDNN_ISAS = {
-    **dict.fromkeys(("SSE41",), 0),
-    **dict.fromkeys(("AVX",), 1),
-    **dict.fromkeys(("AVX2",), 2),
-    **dict.fromkeys(("AVX2_VNNI",), 3),
-    **dict.fromkeys(("AVX2_VNNI_2",), 4),
-    **dict.fromkeys(("AVX512_CORE",), 5),
-    **dict.fromkeys(("AVX512_CORE_VNNI",), 6),
-    **dict.fromkeys(("AVX512_CORE_BF16",), 7),
-    **dict.fromkeys(("AVX512_CORE_FP16", "AVX10_1_512"), 8),
-    **dict.fromkeys(("AVX512_CORE_AMX", "AVX10_1_512_AMX"), 9),
-    **dict.fromkeys(("AVX512_CORE_AMX_FP16", "AVX10_1_512_AMX_FP16"), 10),
-    **dict.fromkeys(("AVX10_2_512",), 11),
-    **dict.fromkeys(("AVX10_2_512_AMX_2",), 12),
+    "SSE41": 0,
+    "AVX": 1,
+    "AVX2": 2,
+    "AVX2_VNNI": 3,
+    "AVX2_VNNI_2": 4,
+    "AVX512_CORE": 5,
+    "AVX512_CORE_VNNI": 6,
+    "AVX512_CORE_BF16": 7,
+    "AVX512_CORE_FP16": 8,
+    "AVX10_1_512": 8,
+    "AVX512_CORE_AMX": 9,
+    "AVX10_1_512_AMX": 9,
+    "AVX512_CORE_AMX_FP16": 10,
+    "AVX10_1_512_AMX_FP16": 10,
+    "AVX10_2_512": 11,
+    "AVX10_2_512_AMX_2": 12,
 }
 
 
